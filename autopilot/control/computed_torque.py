@@ -1,0 +1,69 @@
+"""The seed's model-dependent law (Theorem 1) in its computed-torque form (DESIGN.md §3).
+
+    a = eta_ddot_d + K_d (eta_dot_d - eta_dot) + K_p (eta_d - eta)
+    nu_dot_d = J(eta)⁻¹ (a - J_dot(eta, nu) nu)
+    tau = M nu_dot_d + C(nu) nu + D(nu) nu + g(eta)
+
+With the exact model the pose error e = eta_d - eta of every controlled axis obeys
+e'' + K_d e' + K_p e = 0: exponentially stable for positive K_p, K_d. The seed's Eq. (4)
+as printed is not a usable law; this is the form Theorem 1 intends. The law's model may
+differ from the plant's (a model-error study); it never sees the current.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from autopilot.control import kernels
+from autopilot.control.base import ControlLaw, LawOutput, VehicleState, register_law
+from autopilot.control.gains import MatchedDynamics
+from autopilot.errors import ConfigError
+from autopilot.model.kinematics import check_pitch
+from autopilot.model.vehicle import VehicleModel
+from autopilot.reference import ReferenceSample
+
+
+@register_law("computed-torque")
+class ComputedTorque(ControlLaw):
+    """Computed torque with diagonal K_p (1/s²) and K_d (1/s) per eta axis (6,)."""
+
+    def __init__(self, model: VehicleModel, axes: tuple[str, ...], kp: np.ndarray, kd: np.ndarray):
+        super().__init__(axes)
+        self.model = model
+        self.kp = _positive(np.asarray(kp, dtype=np.float64) * self.mask, self.mask, "kp")
+        self.kd = _positive(np.asarray(kd, dtype=np.float64) * self.mask, self.mask, "kd")
+
+    @classmethod
+    def from_config(
+        cls,
+        *,
+        model: VehicleModel,
+        axes: tuple[str, ...],
+        dynamics: MatchedDynamics,
+        overrides: dict[str, np.ndarray] | None = None,
+    ) -> "ComputedTorque":
+        kp, kd = dynamics.computed_torque()
+        overrides = overrides or {}
+        return cls(model, axes, overrides.get("kp", kp), overrides.get("kd", kd))
+
+    def compute(self, t: float, state: VehicleState, reference: ReferenceSample, memory: Any = None) -> LawOutput:
+        eta, nu = state
+        check_pitch(float(eta[4]))
+        tau = kernels.computed_torque(
+            eta, nu, reference.eta, reference.eta_dot, reference.eta_ddot, self.kp, self.kd, self.mask, self.model.packed
+        )
+        return LawOutput(tau, memory)
+
+    def gains(self) -> dict[str, list[float]]:
+        idx = np.flatnonzero(self.mask)
+        return {"kp": self.kp[idx].tolist(), "kd": self.kd[idx].tolist()}
+
+
+def _positive(values: np.ndarray, mask: np.ndarray, name: str) -> np.ndarray:
+    if values.shape != (6,):
+        raise ConfigError(f"must have one gain per axis (6), got shape {values.shape}", key=name)
+    if not np.all(np.isfinite(values)) or np.any(values[mask > 0] <= 0.0):
+        raise ConfigError(f"gains must be finite and > 0 on the controlled axes, got {values[mask > 0].tolist()}", key=name)
+    return np.ascontiguousarray(values)
