@@ -210,16 +210,104 @@ def state_derivative(x, tau, v_c_ned, p):
     ``p`` is the packed model (:func:`pack`). Does not check the pitch singularity: callers
     on a hot path check cos(theta) once per step (:func:`autopilot.model.kinematics.check_pitch`).
     """
-    eta = x[0:6]
-    nu = x[6:12]
-    R = Rzyx(eta[3], eta[4], eta[5])
-    nu_c = current_in_body(R, v_c_ned)
-    nu_r = nu - nu_c
-    nu_r_dot = matvec(mat6(p, P_M_INV), tau - hydro_and_restoring(eta, nu_r, p))
-    xdot = np.empty(12)
-    xdot[0:3] = matvec(R, nu[0:3])
-    xdot[3:6] = matvec(Tzyx(eta[3], eta[4]), nu[3:6])
-    xdot[6:12] = nu_r_dot
-    # d/dt of the current seen in body: -omega × v_c_body (v_c constant in NED)
-    xdot[6:9] -= np.cross(nu[3:6], nu_c[0:3])
-    return xdot
+    out = np.empty(12)
+    state_derivative_into(x, tau, v_c_ned, p, out, np.empty(SCRATCH_SIZE))
+    return out
+
+
+#: floats of scratch space :func:`state_derivative_into` needs
+SCRATCH_SIZE = 24
+
+
+@njit(cache=True)
+def state_derivative_into(x, tau, v_c_ned, p, out, scratch):
+    """:func:`state_derivative` written into ``out`` (12), allocation-free for the RK4 loop.
+
+    The same equations as the small functions above (R_zyx, T_zyx, the current in body,
+    C(nu_r) nu_r by Theorem 3.2, D(nu_r) nu_r, g(eta)), fused so that the trigonometric
+    terms are computed once and no temporary arrays are made: the plant's step costs four
+    of these.
+    """
+    cphi = math.cos(x[3])
+    sphi = math.sin(x[3])
+    cth = math.cos(x[4])
+    sth = math.sin(x[4])
+    cpsi = math.cos(x[5])
+    spsi = math.sin(x[5])
+    r00 = cpsi * cth
+    r01 = -spsi * cphi + cpsi * sth * sphi
+    r02 = spsi * sphi + cpsi * cphi * sth
+    r10 = spsi * cth
+    r11 = cpsi * cphi + sphi * sth * spsi
+    r12 = -cpsi * sphi + sth * spsi * cphi
+    r20 = -sth
+    r21 = cth * sphi
+    r22 = cth * cphi
+
+    u, v, w, pr, qr, rr = x[6], x[7], x[8], x[9], x[10], x[11]
+    # eta_dot = J(eta) nu
+    out[0] = r00 * u + r01 * v + r02 * w
+    out[1] = r10 * u + r11 * v + r12 * w
+    out[2] = r20 * u + r21 * v + r22 * w
+    tth = sth / cth
+    out[3] = pr + (sphi * qr + cphi * rr) * tth
+    out[4] = cphi * qr - sphi * rr
+    out[5] = (sphi * qr + cphi * rr) / cth
+
+    # current in body, nu_c = R^T v_c
+    uc = r00 * v_c_ned[0] + r10 * v_c_ned[1] + r20 * v_c_ned[2]
+    vc = r01 * v_c_ned[0] + r11 * v_c_ned[1] + r21 * v_c_ned[2]
+    wc = r02 * v_c_ned[0] + r12 * v_c_ned[1] + r22 * v_c_ned[2]
+
+    nu_r = scratch[0:6]
+    nu_r[0] = u - uc
+    nu_r[1] = v - vc
+    nu_r[2] = w - wc
+    nu_r[3] = pr
+    nu_r[4] = qr
+    nu_r[5] = rr
+
+    # rhs = tau - D(nu_r) nu_r - g(eta) - C(nu_r) nu_r
+    rhs = scratch[6:12]
+    for i in range(6):
+        rhs[i] = tau[i] - (p[P_D_LIN + i] + p[P_D_QUAD + i] * abs(nu_r[i])) * nu_r[i]
+    if p[P_FULL_RESTORING] != 0.0:
+        W = p[P_WEIGHT]
+        B = p[P_BUOYANCY]
+        xg, yg, zg = p[P_R_G], p[P_R_G + 1], p[P_R_G + 2]
+        xb, yb, zb = p[P_R_B], p[P_R_B + 1], p[P_R_B + 2]
+        rhs[0] -= (W - B) * sth
+        rhs[1] -= -(W - B) * cth * sphi
+        rhs[2] -= -(W - B) * cth * cphi
+        rhs[3] -= -(yg * W - yb * B) * cth * cphi + (zg * W - zb * B) * cth * sphi
+        rhs[4] -= (zg * W - zb * B) * sth + (xg * W - xb * B) * cth * cphi
+        rhs[5] -= -(xg * W - xb * B) * cth * sphi - (yg * W - yb * B) * sth
+    else:
+        for i in range(6):
+            rhs[i] -= p[P_G_CONST + i]
+    if p[P_WITH_CORIOLIS] != 0.0:
+        Mnu = scratch[12:18]
+        for i in range(6):
+            acc = 0.0
+            for j in range(6):
+                acc += p[P_M + 6 * i + j] * nu_r[j]
+            Mnu[i] = acc
+        a0, a1, a2, b0, b1, b2 = Mnu[0], Mnu[1], Mnu[2], Mnu[3], Mnu[4], Mnu[5]
+        n0, n1, n2 = nu_r[0], nu_r[1], nu_r[2]
+        # C nu = [nu2 x a, nu1 x a + nu2 x b]
+        rhs[0] -= qr * a2 - rr * a1
+        rhs[1] -= rr * a0 - pr * a2
+        rhs[2] -= pr * a1 - qr * a0
+        rhs[3] -= (n1 * a2 - n2 * a1) + (qr * b2 - rr * b1)
+        rhs[4] -= (n2 * a0 - n0 * a2) + (rr * b0 - pr * b2)
+        rhs[5] -= (n0 * a1 - n1 * a0) + (pr * b1 - qr * b0)
+
+    # nu_dot = M^-1 rhs - omega x nu_c
+    for i in range(6):
+        acc = 0.0
+        for j in range(6):
+            acc += p[P_M_INV + 6 * i + j] * rhs[j]
+        out[6 + i] = acc
+    out[6] -= qr * wc - rr * vc
+    out[7] -= rr * uc - pr * wc
+    out[8] -= pr * vc - qr * uc

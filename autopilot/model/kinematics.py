@@ -184,3 +184,10 @@ def J_checked(eta: np.ndarray) -> np.ndarray:
     """:func:`J` that raises :class:`SingularityError` at theta = ±90° instead of returning inf."""
     check_pitch(float(eta[4]))
     return J(np.ascontiguousarray(eta, dtype=np.float64))
+
+
+def ssa_array(angles: np.ndarray) -> np.ndarray:
+    """:func:`ssa` over an array (a new array, same shape)."""
+    wrapped = np.mod(np.asarray(angles, dtype=np.float64) + np.pi, 2.0 * np.pi)
+    wrapped[wrapped == 0.0] = 2.0 * np.pi
+    return wrapped - np.pi

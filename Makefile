@@ -1,0 +1,37 @@
+# Two commands do all the set-up on a fresh machine with Python 3.11+:
+#   make run    creates .venv, installs auvbridge, runs the main job and prints where its report is
+#   make test   creates .venv, installs auvbridge with its test extras, runs the tests
+# make bench runs the benchmarks and prints their table.
+
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+PIP := $(BIN)/python -m pip --disable-pip-version-check
+RUN_STAMP := $(VENV)/.stamp-run
+TEST_STAMP := $(VENV)/.stamp-test
+
+.PHONY: run test bench clean
+
+$(BIN)/python:
+	$(PYTHON) -m venv $(VENV)
+
+$(RUN_STAMP): pyproject.toml | $(BIN)/python
+	$(PIP) install -e .
+	touch $@
+
+$(TEST_STAMP): pyproject.toml | $(BIN)/python
+	$(PIP) install -e '.[test]'
+	touch $@ $(RUN_STAMP)
+
+run: $(RUN_STAMP)
+	$(BIN)/auvbridge compare seed-path1 --out out/seed-path1
+
+test: $(TEST_STAMP)
+	$(BIN)/python -m pytest
+
+bench: $(RUN_STAMP)
+	$(BIN)/python -m benchmarks
+
+clean:
+	rm -rf $(VENV) out build *.egg-info .pytest_cache .hypothesis
+	find . -name __pycache__ -type d -prune -exec rm -rf {} +

@@ -1,0 +1,79 @@
+"""The benchmark stages the issues name. Each returns a list of Measurements.
+
+Goals (issue 2, on this 2-core machine): one RK4 step of the full 6-DOF model <= 10 µs
+median (for scale, Fossen's PythonVehicleSimulator takes ~80 µs for one Euler step of its
+6-DOF REMUS 100 here), and a 100 s ``compare`` of both laws at a 0.01 s step <= 2 s wall.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import numpy as np
+
+from autopilot.control import VehicleState
+from benchmarks.harness import Measurement, measure, summarise
+from drivers.configfiles import load_vehicle
+from autopilot.model.vehicle import VehicleModel
+from sitl.integrators import rk4_vehicle_step
+from sitl.plant import Plant
+
+FOSSEN_EULER_STEP_US = 80.0
+
+
+def plant_step() -> list[Measurement]:
+    rows = []
+    rng = np.random.default_rng(2)
+    for vehicle in ("seed-auv", "bluerov2-heavy"):
+        params = load_vehicle(vehicle)
+        for fidelity in ("full", "seed"):
+            model = VehicleModel(params, fidelity)
+            x = np.concatenate((rng.normal(0, 0.2, 6), rng.normal(0, 0.3, 6)))
+            tau = rng.normal(0, 20.0, 6)
+            current = np.array([0.2, 0.1, 0.0]) if fidelity == "full" else np.zeros(3)
+            packed = model.packed
+            rk4_vehicle_step(x, tau, current, 0.01, packed)
+            m = measure(
+                f"RK4 step, {vehicle}, {fidelity}",
+                lambda: rk4_vehicle_step(x, tau, current, 0.01, packed),
+                goal_us=10.0 if fidelity == "full" else None,
+            )
+            note = f"Fossen PVS Euler step ~{FOSSEN_EULER_STEP_US:g} µs: ratio {m.median / FOSSEN_EULER_STEP_US:.3f}"
+            rows.append(replace(m, note=note))
+        plant = Plant(VehicleModel(params, "full"), 0.01)
+        tau = np.array([5.0, 1.0, -2.0, 0.0, 0.0, 0.5])
+        rows.append(measure(f"Plant.advance (checks), {vehicle}, full", lambda: plant.advance(tau)))
+    return rows
+
+
+def law_evaluation() -> list[Measurement]:
+    from sitl.scenario import load_scenario
+
+    scenario = load_scenario("seed-path1")
+    rows = []
+    state = VehicleState(np.array([1.0, -2.0, 3.0, 0.05, -0.03, 0.4]), np.array([0.5, 0.1, -0.2, 0.01, 0.02, 0.05]))
+    ref = scenario.reference.sample(12.3)
+    for name in ("computed-torque", "pd"):
+        law = scenario.law(name)
+        rows.append(measure(f"law {name}, compute()", lambda: law.compute(12.3, state, ref)))
+    rows.append(measure("reference seed-path1, sample()", lambda: scenario.reference.sample(12.3)))
+    return rows
+
+
+def compare_wall() -> list[Measurement]:
+    from sitl.runner import run_closed_loop
+    from sitl.scenario import load_scenario
+
+    scenario = load_scenario("seed-path1")
+    run_closed_loop(scenario, "computed-torque")  # compile and warm
+    samples = []
+    for _ in range(5):
+        start = time.perf_counter()
+        for law in ("computed-torque", "pd"):
+            run_closed_loop(scenario, law)
+        samples.append(time.perf_counter() - start)
+    return [summarise("compare seed-path1 100 s, both laws (wall)", "s", samples, 2.0, "5 repeats")]
+
+
+STAGES = [plant_step, law_evaluation, compare_wall]

@@ -1,0 +1,174 @@
+"""The ``auvbridge`` command line.
+
+Subcommands are thin: they load configs, call the library and print where the output
+went. The CLI lives in ``drivers`` (the edge of the system) because it touches files,
+the terminal and the wall clock, which the ``autopilot`` core never does.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Callable, Sequence
+
+from autopilot import __version__
+from autopilot.errors import AuvbridgeError
+
+EPILOG = """\
+examples:
+  auvbridge compare seed-path1                 both laws on the seed's path 1, report in out/
+  auvbridge compare configs/scenarios/seed-path2.toml --out /tmp/path2
+  auvbridge list                               the vehicles and scenarios shipped in configs/
+  auvbridge show-vehicle bluerov2-heavy        a vehicle's validated parameters
+
+Scenarios and vehicles are TOML files under configs/; a bare name is looked up there.
+"""
+
+
+class _Progress:
+    """A one-line progress report on stderr, shown only once a run has taken over a second."""
+
+    def __init__(self, stream=sys.stderr, delay_s: float = 1.0):
+        self.stream = stream
+        self.delay_s = delay_s
+        self.started: dict[str, float] = {}
+        self.shown = False
+
+    def __call__(self, label: str, fraction: float) -> None:
+        now = time.monotonic()
+        start = self.started.setdefault(label, now)
+        if now - start < self.delay_s and fraction < 1.0 and not self.shown:
+            return
+        if fraction >= 1.0 and not self.shown:
+            return
+        self.shown = True
+        end = "\n" if fraction >= 1.0 else ""
+        self.stream.write(f"\r  {label}: {fraction * 100:5.1f} % ({now - start:.1f} s){end}")
+        self.stream.flush()
+        if fraction >= 1.0:
+            self.shown = False
+
+
+def _cmd_compare(args: argparse.Namespace) -> int:
+    from sitl.report import all_rows, seed_claims, summary_lines, write_report
+    from sitl.runner import run_closed_loop
+    from sitl.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    laws = args.laws or list(scenario.control.laws)
+    for law in laws:
+        if law not in scenario.control.laws:
+            scenario = _with_laws(scenario, laws)
+            break
+    out_dir = Path(args.out) if args.out else Path("out") / f"{scenario.name}-{datetime.now(timezone.utc):%Y%m%dT%H%M%SZ}"
+    print(f"compare: {scenario.name} ({scenario.duration_s:g} s, step {scenario.step_s:g} s, laws {', '.join(laws)})")
+    progress = _Progress()
+    started = time.perf_counter()
+    results = [run_closed_loop(scenario, law, progress=progress) for law in laws]
+    wall = time.perf_counter() - started
+    files = write_report(scenario, results, out_dir)
+    rows = all_rows(scenario, results)
+    print("\n".join(summary_lines(rows)))
+    for claim in seed_claims(rows):
+        print(f"  [{'holds' if claim.holds else 'FAILS'}] {claim.text}: {claim.evidence}")
+    print(f"simulated in {wall:.2f} s wall; report: {files['metrics_md']}")
+    return 0
+
+
+def _with_laws(scenario, laws):
+    from dataclasses import replace
+
+    from autopilot.control import LAWS
+    from autopilot.errors import UnknownNameError
+
+    for law in laws:
+        if law not in LAWS:
+            raise UnknownNameError(f"unknown control law {law!r}; known: {', '.join(sorted(LAWS))}", key="--laws")
+    return replace(scenario, control=replace(scenario.control, laws=tuple(laws)))
+
+
+def _cmd_list(args: argparse.Namespace) -> int:
+    from drivers.configfiles import PROJECT_CONFIGS, available
+
+    for kind in ("vehicles", "scenarios"):
+        print(f"{kind} (in {PROJECT_CONFIGS / kind}):")
+        for name in available(kind):
+            print(f"  {name}")
+    return 0
+
+
+def _cmd_show_vehicle(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from autopilot.model.vehicle import VehicleModel
+    from drivers.configfiles import load_vehicle
+
+    params = load_vehicle(args.vehicle)
+    model = VehicleModel(params, args.fidelity)
+    with np.printoptions(precision=4, suppress=True, linewidth=120):
+        print(f"{params.name}: {params.description}")
+        print(f"  file: {params.source}")
+        print(f"  mass {params.mass_kg:g} kg, weight {params.weight_n:.2f} N, buoyancy {params.buoyancy_n:.2f} N")
+        print(f"  M (fidelity {args.fidelity}):\n{model.M}")
+        print(f"  D linear {params.damping_linear}, quadratic {params.damping_quadratic}")
+        print(f"  g(0) = {model.g(np.zeros(6))}")
+        print(f"  thrusters: {len(params.thrusters)}" + (f" (frame {params.frame})" if params.frame else ""))
+        for t in params.thrusters:
+            print(f"    ch {t.channel}: {t.name:<28} at {t.position_body_m} axis {t.axis_body}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="auvbridge",
+        description="Hardware-in-the-loop autopilot bridge for underwater vehicles: vehicle model, "
+        "control laws, a software-in-the-loop plant and (soon) MAVLink and CAN links.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--version", action="version", version=f"auvbridge {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    compare = sub.add_parser(
+        "compare",
+        help="run control laws on a scenario in-process and write a report",
+        description="Fly each law of a scenario on the SITL plant (in-process, deterministic) and write plots "
+        "and metrics tables to a report folder.",
+    )
+    compare.add_argument("scenario", help="scenario name (configs/scenarios/NAME.toml) or path to a .toml file")
+    compare.add_argument("--out", metavar="DIR", help="report folder (default: a new folder under out/)")
+    compare.add_argument("--laws", nargs="+", metavar="LAW", help="laws to run (default: the scenario's)")
+    compare.set_defaults(func=_cmd_compare)
+
+    lst = sub.add_parser("list", help="list the vehicles and scenarios in configs/")
+    lst.set_defaults(func=_cmd_list)
+
+    show = sub.add_parser("show-vehicle", help="print a vehicle's validated parameters")
+    show.add_argument("vehicle", help="vehicle name (configs/vehicles/NAME.toml) or path")
+    show.add_argument("--fidelity", choices=("seed", "full"), default="full")
+    show.set_defaults(func=_cmd_show_vehicle)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    func: Callable[[argparse.Namespace], int] = args.func
+    try:
+        return func(args)
+    except AuvbridgeError as exc:
+        print(f"auvbridge {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"auvbridge {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,226 @@
+"""The ``compare`` report: plots like the seed's Figs. 2-9, a top-down trajectory, and
+metrics tables (CSV and Markdown) with a check of the seed's claims in numbers.
+
+Plots use matplotlib's non-interactive Agg canvas directly (no pyplot, no global backend
+switch), so writing a report changes nothing for the rest of the process.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from autopilot.control import AXES
+from sitl.metrics import AxisMetrics, axis_metrics
+from sitl.runner import RunResult
+from sitl.scenario import Scenario
+
+LAW_STYLE = {"computed-torque": ("tab:blue", "-"), "pd": ("tab:red", "--")}
+AXIS_LABEL = {"x": "x (north) [m]", "y": "y (east) [m]", "z": "z (depth) [m]", "phi": "roll [deg]", "theta": "pitch [deg]", "psi": "heading psi [deg]"}
+COLUMNS = [
+    ("law", "law", "{}"),
+    ("axis", "axis", "{}"),
+    ("unit", "unit", "{}"),
+    ("rms", "RMS error", "{:.4g}"),
+    ("max_after_transient", "max error after transient", "{:.4g}"),
+    ("settling_time_s", "settling time [s]", "{:.3g}"),
+    ("overshoot_pct", "overshoot [%]", "{:.3g}"),
+    ("iae", "IAE", "{:.4g}"),
+    ("effort", "∫|τ|dt", "{:.4g}"),
+    ("peak_tau", "peak |τ|", "{:.4g}"),
+]
+
+
+@dataclass(frozen=True)
+class Claim:
+    """One of the seed's claims, checked against the metrics."""
+
+    text: str
+    holds: bool
+    evidence: str
+
+
+def seed_claims(rows: list[AxisMetrics]) -> list[Claim]:
+    """The seed's claims as checks: computed torque has lower RMS error than PD in x, y, z,
+    and (reported either way) in psi; PD overshoots more than computed torque in y and z."""
+    by = {(r.law, r.axis): r for r in rows}
+    claims = []
+    for axis in ("x", "y", "z", "psi"):
+        ct, pd = by.get(("computed-torque", axis)), by.get(("pd", axis))
+        if ct is None or pd is None:
+            continue
+        claims.append(
+            Claim(
+                f"computed torque has lower RMS error than PD in {axis}",
+                ct.rms < pd.rms,
+                f"RMS {ct.rms:.4g} vs {pd.rms:.4g} {ct.unit}",
+            )
+        )
+    for axis in ("y", "z"):
+        ct, pd = by.get(("computed-torque", axis)), by.get(("pd", axis))
+        if ct is None or pd is None:
+            continue
+        claims.append(
+            Claim(
+                f"PD overshoots more than computed torque in {axis}",
+                pd.overshoot_pct > ct.overshoot_pct,
+                f"overshoot {pd.overshoot_pct:.3g} % (PD) vs {ct.overshoot_pct:.3g} % (computed torque)",
+            )
+        )
+    return claims
+
+
+def write_report(scenario: Scenario, results: list[RunResult], out_dir: Path) -> dict[str, Path]:
+    """Write plots and tables for ``results`` (one per law) into ``out_dir``; returns the files."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rows = all_rows(scenario, results)
+    files: dict[str, Path] = {}
+    for axis in scenario.control.axes:
+        files[f"plot_{axis}"] = _axis_plot(scenario, results, axis, out_dir / f"{axis}.png")
+    files["plot_xy"] = _trajectory_plot(scenario, results, out_dir / "trajectory_xy.png")
+    files["plot_tau"] = _wrench_plot(scenario, results, out_dir / "wrench.png")
+    files["metrics_csv"] = _write_csv(rows, out_dir / "metrics.csv")
+    files["metrics_md"] = _write_markdown(scenario, results, rows, out_dir / "report.md")
+    return files
+
+
+def _figure(width: float = 8.0, height: float = 4.0) -> Figure:
+    fig = Figure(figsize=(width, height), dpi=110, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _axis_plot(scenario: Scenario, results: list[RunResult], axis: str, path: Path) -> Path:
+    i = AXES.index(axis)
+    scale = math.degrees(1.0) if i >= 3 else 1.0
+    fig = _figure()
+    ax = fig.add_subplot()
+    ref = results[0]
+    ax.plot(ref.t, ref.eta_d_ned[:, i] * scale, color="black", lw=1.2, ls=":", label="reference")
+    for result in results:
+        color, style = LAW_STYLE.get(result.law, (None, "-"))
+        ax.plot(result.t, result.eta_ned[:, i] * scale, color=color, ls=style, lw=1.4, label=result.law)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel(AXIS_LABEL[axis])
+    if axis == "z":
+        ax.invert_yaxis()  # depth grows downwards
+    ax.set_title(f"{scenario.name}: {axis}")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best")
+    fig.savefig(path)
+    return path
+
+
+def _trajectory_plot(scenario: Scenario, results: list[RunResult], path: Path) -> Path:
+    fig = _figure(6.0, 6.0)
+    ax = fig.add_subplot()
+    ref = results[0]
+    # north up, east right: plot east on the horizontal axis
+    ax.plot(ref.eta_d_ned[:, 1], ref.eta_d_ned[:, 0], color="black", ls=":", lw=1.2, label="reference")
+    for result in results:
+        color, style = LAW_STYLE.get(result.law, (None, "-"))
+        ax.plot(result.eta_ned[:, 1], result.eta_ned[:, 0], color=color, ls=style, lw=1.4, label=result.law)
+    ax.plot([ref.eta_ned[0, 1]], [ref.eta_ned[0, 0]], "ko", ms=4, label="start")
+    ax.set_xlabel("y (east) [m]")
+    ax.set_ylabel("x (north) [m]")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_title(f"{scenario.name}: top view")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best")
+    fig.savefig(path)
+    return path
+
+
+def _wrench_plot(scenario: Scenario, results: list[RunResult], path: Path) -> Path:
+    names = ["X [N]", "Y [N]", "Z [N]", "K [N m]", "M [N m]", "N [N m]"]
+    shown = [AXES.index(a) for a in scenario.control.axes]
+    fig = _figure(8.0, 2.0 * len(shown))
+    axes = fig.subplots(len(shown), 1, sharex=True, squeeze=False)[:, 0]
+    for ax, i in zip(axes, shown):
+        for result in results:
+            color, style = LAW_STYLE.get(result.law, (None, "-"))
+            ax.plot(result.t, result.tau_body[:, i], color=color, ls=style, lw=1.0, label=result.law)
+        ax.set_ylabel(names[i])
+        ax.grid(True, alpha=0.3)
+    axes[0].set_title(f"{scenario.name}: body wrench commanded")
+    axes[0].legend(loc="best")
+    axes[-1].set_xlabel("time [s]")
+    fig.savefig(path)
+    return path
+
+
+def _write_csv(rows: list[AxisMetrics], path: Path) -> Path:
+    with path.open("w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=[c[0] for c in COLUMNS])
+        writer.writeheader()
+        for row in rows:
+            writer.writerow(row.as_row())
+    return path
+
+
+def _fmt(fmt: str, value: object) -> str:
+    if isinstance(value, float) and math.isnan(value):
+        return "not settled" if fmt == "{:.3g}" else "n/a"
+    return fmt.format(value)
+
+
+def metrics_markdown(rows: list[AxisMetrics]) -> str:
+    lines = ["| " + " | ".join(c[1] for c in COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
+    for row in rows:
+        values = row.as_row()
+        lines.append("| " + " | ".join(_fmt(fmt, values[key]) for key, _, fmt in COLUMNS) + " |")
+    return "\n".join(lines)
+
+
+def _write_markdown(scenario: Scenario, results: list[RunResult], rows: list[AxisMetrics], path: Path) -> Path:
+    out = [
+        f"# {scenario.name}",
+        "",
+        scenario.description,
+        "",
+        f"- vehicle `{scenario.vehicle.name}` at fidelity `{scenario.fidelity}`; "
+        f"law model fidelity `{scenario.control.model_fidelity}`",
+        f"- {scenario.duration_s:g} s at a {scenario.step_s:g} s step (RK4, wrench held over each step); "
+        "ideal actuators; the laws see the true state",
+        f"- controlled axes: {', '.join(scenario.control.axes)}; metrics: transient {scenario.metrics.transient_s:g} s, "
+        f"settling band max({scenario.metrics.settling_fraction:g} x peak error, floor)",
+        "",
+        "## Gains",
+        "",
+    ]
+    for result in results:
+        gains = "; ".join(f"{k} = [{', '.join(f'{v:.6g}' for v in vals)}]" for k, vals in result.gains.items())
+        out.append(f"- `{result.law}`: {gains} (per axis {', '.join(scenario.control.axes)})")
+    out += ["", "## Metrics", "", "Angles in degrees; ∫|τ|dt and peak |τ| are of the body wrench component of the axis (X, Y, Z, N).", ""]
+    out.append(metrics_markdown(rows))
+    claims = seed_claims(rows)
+    if claims:
+        out += ["", "## The seed's claims, in numbers", ""]
+        for claim in claims:
+            out.append(f"- {'holds' if claim.holds else 'does NOT hold'}: {claim.text} ({claim.evidence})")
+    out += ["", "## Plots", ""]
+    for axis in scenario.control.axes:
+        out.append(f"- ![{axis}]({axis}.png)")
+    out += ["- ![top view](trajectory_xy.png)", "- ![wrench](wrench.png)", ""]
+    path.write_text("\n".join(out))
+    return path
+
+
+def summary_lines(rows: list[AxisMetrics]) -> list[str]:
+    """A compact text table for the terminal."""
+    header = f"{'law':<16}{'axis':<6}{'RMS':>10}{'max>tr':>10}{'settle s':>10}{'overshoot%':>11}{'IAE':>10}"
+    lines = [header]
+    for r in rows:
+        settle = "-" if math.isnan(r.settling_time_s) else f"{r.settling_time_s:.2f}"
+        lines.append(f"{r.law:<16}{r.axis:<6}{r.rms:>10.4g}{r.max_after_transient:>10.4g}{settle:>10}{r.overshoot_pct:>11.3g}{r.iae:>10.4g}")
+    return lines
+
+
+def all_rows(scenario: Scenario, results: list[RunResult]) -> list[AxisMetrics]:
+    return [row for result in results for row in axis_metrics(result, scenario.metrics, scenario.control.axes)]
+
