@@ -144,7 +144,7 @@ def scenario_from_config(raw: Mapping[str, Any], *, source: str) -> Scenario:
 
     reference = reference_from_config(top.table("reference"))
 
-    ctl = top.table("control")
+    ctl = top.table("control", required=False)
     laws = ctl.strings("laws", ["computed-torque", "pd"])
     for law in laws:
         if law not in LAWS:

@@ -1,0 +1,83 @@
+"""The auvbridge command line, run as a user runs it: a real subprocess."""
+
+import csv
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _auvbridge(*args, cwd=None, timeout=300):
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    return subprocess.run(
+        [sys.executable, "-m", "drivers.cli", *args], cwd=cwd or ROOT, env=env, capture_output=True, text=True, timeout=timeout
+    )
+
+
+def test_help_lists_the_subcommands():
+    proc = _auvbridge("--help")
+    assert proc.returncode == 0
+    for word in ("compare", "list", "show-vehicle", "examples:"):
+        assert word in proc.stdout
+
+
+def test_compare_writes_a_report(tmp_path):
+    scenario = tmp_path / "short.toml"
+    vehicle = ROOT / "configs" / "vehicles" / "seed-auv.toml"
+    scenario.write_text(
+        f"""
+name = "short"
+duration_s = 30.0
+step_s = 0.01
+[plant]
+vehicle = "{vehicle}"
+fidelity = "seed"
+[reference]
+kind = "setpoint"
+position_ned_m = [2.0, -1.0, 3.0]
+attitude_deg = [0.0, 0.0, 30.0]
+[metrics]
+transient_s = 25.0
+"""
+    )
+    out = tmp_path / "report"
+    proc = _auvbridge("compare", str(scenario), "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    assert str(out / "report.md") in proc.stdout
+    for name in ("x.png", "y.png", "z.png", "psi.png", "trajectory_xy.png", "wrench.png"):
+        data = (out / name).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 5000
+    with (out / "metrics.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert {(r["law"], r["axis"]) for r in rows} == {(law, a) for law in ("computed-torque", "pd") for a in ("x", "y", "z", "psi")}
+    # PD sits 19.6 N / Gamma1_z = 19.6 / 126 m too deep after the transient; computed torque does not
+    by = {(r["law"], r["axis"]): r for r in rows}
+    assert float(by[("pd", "z")]["max_after_transient"]) == pytest.approx(19.6 / 126.0, rel=2e-2)
+    assert float(by[("computed-torque", "z")]["max_after_transient"]) < 1e-3
+    text = (out / "report.md").read_text()
+    assert "## Gains" in text and "gamma1" in text and "| law |" in text
+
+
+def test_bad_scenario_exits_2_with_the_key(tmp_path):
+    scenario = tmp_path / "bad.toml"
+    scenario.write_text('name = "bad"\nduration_s = -1\n[plant]\nvehicle = "seed-auv"\n[reference]\nkind = "seed-path1"\n')
+    proc = _auvbridge("compare", str(scenario), "--out", str(tmp_path / "o"))
+    assert proc.returncode == 2
+    assert "duration_s" in proc.stderr and "bad.toml" in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_unknown_law_on_the_command_line(tmp_path):
+    proc = _auvbridge("compare", "seed-path1", "--laws", "lqr", "--out", str(tmp_path / "o"))
+    assert proc.returncode == 2 and "lqr" in proc.stderr and "computed-torque" in proc.stderr
+
+
+def test_show_vehicle_and_list():
+    proc = _auvbridge("show-vehicle", "bluerov2-heavy")
+    assert proc.returncode == 0 and "VECTORED_6DOF" in proc.stdout and "ch 8" in proc.stdout
+    proc = _auvbridge("list")
+    assert proc.returncode == 0 and "seed-path2" in proc.stdout and "bluerov2-heavy" in proc.stdout

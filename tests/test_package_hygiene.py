@@ -1,0 +1,108 @@
+"""Layering and import hygiene: the core imports neither the plant nor the drivers, and
+importing any of our modules has no side effects (no output, no files, no environment or
+global-library changes)."""
+
+from __future__ import annotations
+
+import ast
+import json
+import os
+import pkgutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("autopilot", "sitl", "drivers")
+
+
+def _modules(package: str) -> list[str]:
+    pkg_dir = ROOT / package
+    names = [package]
+    for info in pkgutil.walk_packages([str(pkg_dir)], prefix=f"{package}."):
+        names.append(info.name)
+    return sorted(names)
+
+
+def _imported_top_levels(path: Path) -> set[str]:
+    tree = ast.parse(path.read_text(), filename=str(path))
+    found = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            found.update(alias.name.split(".")[0] for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            found.add(node.module.split(".")[0])
+    return found
+
+
+def test_autopilot_source_never_imports_sitl_or_drivers():
+    offenders = []
+    for path in sorted((ROOT / "autopilot").rglob("*.py")):
+        bad = _imported_top_levels(path) & {"sitl", "drivers"}
+        if bad:
+            offenders.append(f"{path.relative_to(ROOT)} imports {sorted(bad)}")
+    assert not offenders, offenders
+    assert len(list((ROOT / "autopilot").rglob("*.py"))) >= 10  # the scan saw the package
+
+
+def test_autopilot_core_does_no_io_or_wall_clock():
+    forbidden = {"socket", "os", "time", "datetime", "subprocess", "threading", "random", "pathlib"}
+    offenders = []
+    for path in sorted((ROOT / "autopilot").rglob("*.py")):
+        bad = _imported_top_levels(path) & forbidden
+        if bad:
+            offenders.append(f"{path.relative_to(ROOT)} imports {sorted(bad)}")
+    assert not offenders, offenders
+
+
+_PROBE = r"""
+import io, json, os, sys, threading, contextlib
+before_env = dict(os.environ)
+before_files = sorted(os.listdir("."))
+before_threads = threading.active_count()
+import logging
+root_handlers = len(logging.getLogger().handlers)
+out = io.StringIO()
+with contextlib.redirect_stdout(out), contextlib.redirect_stderr(out):
+    import importlib
+    for name in MODULES:
+        importlib.import_module(name)
+loaded = sorted(m for m in sys.modules if m.split(".")[0] in ("sitl", "drivers"))
+print(json.dumps({
+    "output": out.getvalue(),
+    "env_changed": sorted(k for k in set(before_env) | set(os.environ) if before_env.get(k) != os.environ.get(k)),
+    "files": sorted(os.listdir(".")) != before_files,
+    "threads": threading.active_count() - before_threads,
+    "root_handlers": len(logging.getLogger().handlers) - root_handlers,
+    "pyplot": "matplotlib.pyplot" in sys.modules,
+    "loaded": loaded,
+}))
+"""
+
+
+def _probe(modules: list[str], tmp_path: Path) -> dict:
+    code = f"MODULES = {modules!r}\n" + _PROBE
+    env = dict(os.environ, PYTHONPATH=str(ROOT), PYTHONDONTWRITEBYTECODE="1")
+    proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def test_importing_the_autopilot_core_loads_neither_sitl_nor_drivers(tmp_path):
+    report = _probe(_modules("autopilot"), tmp_path)
+    assert report["loaded"] == []
+
+
+@pytest.mark.parametrize("package", PACKAGES)
+def test_importing_any_module_has_no_side_effects(package, tmp_path):
+    modules = _modules(package)
+    assert len(modules) >= 2
+    report = _probe(modules, tmp_path)
+    assert report["output"] == ""
+    assert report["env_changed"] == []
+    assert report["files"] is False
+    assert report["threads"] == 0
+    assert report["root_handlers"] == 0
+    assert report["pyplot"] is False  # reports draw on Agg canvases, never switch pyplot's backend
