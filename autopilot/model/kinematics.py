@@ -170,9 +170,9 @@ def J_dot(eta, nu):
 
 def check_pitch(theta: float) -> None:
     """Raise :class:`SingularityError` when the Euler kinematics are singular at ``theta``."""
-    if not abs(math.cos(theta)) >= COS_THETA_MIN:  # written so that NaN fails too
-        if not math.isfinite(theta):
-            raise SingularityError(f"pitch theta = {theta!r} is not finite")
+    if not math.isfinite(theta):
+        raise SingularityError(f"pitch theta = {theta!r} is not finite")
+    if not abs(math.cos(theta)) >= COS_THETA_MIN:
         margin_deg = math.degrees(math.asin(COS_THETA_MIN))
         raise SingularityError(
             f"pitch theta = {math.degrees(theta):.3f} deg is within {margin_deg:.3f} deg of "
