@@ -18,6 +18,8 @@ import numpy as np
 from autopilot.errors import ConfigError
 
 _MISSING = object()
+#: a getter's default that makes the key required (the same as giving no default)
+REQUIRED = _MISSING
 
 
 class Table:

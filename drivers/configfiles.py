@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from autopilot.errors import ConfigError
+from autopilot.model.thrust_curve import ThrustCurve, curve_from_config
 from autopilot.model.vehicle import VehicleParams, vehicle_from_config
 
 #: The project's own configs/ folder (this package is installed editable, from the checkout).
@@ -59,6 +60,21 @@ def available(kind: str) -> list[str]:
     return sorted(p.stem for p in (PROJECT_CONFIGS / kind).glob("*.toml"))
 
 
+def load_curve(name_or_path: str | Path, *, relative_to: str | Path | None = None) -> ThrustCurve:
+    path = resolve("thrusters", name_or_path, relative_to=relative_to)
+    return curve_from_config(read_toml(path), source=str(path))
+
+
 def load_vehicle(name_or_path: str | Path, *, relative_to: str | Path | None = None) -> VehicleParams:
+    """A vehicle file, with the thrust curves its thrusters name (from ``configs/thrusters``)."""
     path = resolve("vehicles", name_or_path, relative_to=relative_to)
-    return vehicle_from_config(read_toml(path), source=str(path))
+    raw = read_toml(path)
+    curves = {}
+    for thruster in raw.get("thrusters", []) if isinstance(raw.get("thrusters"), list) else []:
+        name = thruster.get("curve") if isinstance(thruster, dict) else None
+        if isinstance(name, str) and name not in curves:
+            try:
+                curves[name] = load_curve(name, relative_to=path)
+            except ConfigError:
+                pass  # vehicle_from_config reports the unknown curve with the thruster's key
+    return vehicle_from_config(raw, source=str(path), curves=curves)

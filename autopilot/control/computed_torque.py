@@ -6,8 +6,15 @@
 
 With the exact model the pose error e = eta_d - eta of every controlled axis obeys
 e'' + K_d e' + K_p e = 0: exponentially stable for positive K_p, K_d. The seed's Eq. (4)
-as printed is not a usable law; this is the form Theorem 1 intends. The law's model may
-differ from the plant's (a model-error study); it never sees the current.
+as printed is not a usable law; this is the form Theorem 1 intends.
+
+When only some axes are controlled (the seed's x, y, z, psi), the wrench components that
+drive the others (roll and pitch moments) are left at zero and the actuated ones are solved
+for so that the controlled rows of eta_ddot still equal a (see ``kernels.computed_torque``):
+at fidelity ``seed`` this is the formula above exactly; at ``full`` it stays exact while the
+Munk moments of C_A(nu) roll and pitch the vehicle, which zeroing two rows of the formula
+above would not be. The law's model may differ from the plant's (a model-error study); it
+never sees the current.
 """
 
 from __future__ import annotations
@@ -32,8 +39,11 @@ class ComputedTorque(ControlLaw):
     def __init__(self, model: VehicleModel, axes: tuple[str, ...], kp: np.ndarray, kd: np.ndarray):
         super().__init__(axes)
         self.model = model
-        self.kp = _positive(np.asarray(kp, dtype=np.float64) * self.mask, self.mask, "kp")
-        self.kd = _positive(np.asarray(kd, dtype=np.float64) * self.mask, self.mask, "kd")
+        self.kp = _positive(kp, self.mask, "kp")
+        self.kd = _positive(kd, self.mask, "kd")
+        self.controlled = np.flatnonzero(self.mask).astype(np.int64)
+        # the wrench component that drives each controlled axis (x by X, ..., psi by N)
+        self.actuated = self.controlled.copy()
 
     @classmethod
     def from_config(
@@ -52,7 +62,7 @@ class ComputedTorque(ControlLaw):
         eta, nu = state
         check_pitch(float(eta[4]))
         tau = kernels.computed_torque(
-            eta, nu, reference.eta, reference.eta_dot, reference.eta_ddot, self.kp, self.kd, self.mask, self.model.packed
+            eta, nu, reference.eta, reference.eta_dot, reference.eta_ddot, self.kp, self.kd, self.controlled, self.actuated, self.model.packed
         )
         return LawOutput(tau, memory)
 
@@ -62,8 +72,11 @@ class ComputedTorque(ControlLaw):
 
 
 def _positive(values: np.ndarray, mask: np.ndarray, name: str) -> np.ndarray:
+    """Six gains over eta, zeroed off the controlled axes; > 0 and finite on them."""
+    values = np.asarray(values, dtype=np.float64)
     if values.shape != (6,):
         raise ConfigError(f"must have one gain per axis (6), got shape {values.shape}", key=name)
+    values = values * mask
     if not np.all(np.isfinite(values)) or np.any(values[mask > 0] <= 0.0):
         raise ConfigError(f"gains must be finite and > 0 on the controlled axes, got {values[mask > 0].tolist()}", key=name)
     return np.ascontiguousarray(values)

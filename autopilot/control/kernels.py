@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from autopilot.model.dynamics import P_M, hydro_and_restoring, mat6, matvec
+from autopilot.model.dynamics import P_M_INV, hydro_and_restoring, mat6, matvec
 from autopilot.model.kinematics import J, J_dot, J_inv, ssa
 
 
@@ -21,17 +21,37 @@ def pose_errors(eta, nu, eta_d, eta_dot_d):
 
 
 @njit(cache=True)
-def computed_torque(eta, nu, eta_d, eta_dot_d, eta_ddot_d, kp, kd, mask, p):
-    """tau = M nu_dot_d + C nu + D nu + g, nu_dot_d = J⁻¹ (a - J_dot nu).
+def computed_torque(eta, nu, eta_d, eta_dot_d, eta_ddot_d, kp, kd, controlled, actuated, p):
+    """The computed-torque wrench that gives every controlled axis e'' + K_d e' + K_p e = 0.
 
-    a = eta_ddot_d + K_d e_dot + K_p e on the controlled axes (mask 1) and 0 elsewhere;
-    the body wrench of an uncontrolled axis is left at zero (left to restoring forces).
+    ``controlled`` are eta indices, ``actuated`` the body wrench indices that drive them (as
+    many); the other wrench components are left at zero. With the model
+    nu_dot = M⁻¹ (tau - n(eta, nu)), n = C nu + D nu + g, and eta_ddot = J_dot nu + J nu_dot,
+    the controlled rows c of eta_ddot equal a = eta_ddot_d + K_d e_dot + K_p e when
+
+        (J M⁻¹)[c, actuated] u = a_c - (J_dot nu)_c + (J M⁻¹ n)_c,   tau[actuated] = u.
+
+    With all six axes controlled this is DESIGN.md §3's tau = M J⁻¹ (a - J_dot nu) + n; with
+    fewer, the uncontrolled axes (roll and pitch on the seed's vehicle) move under their own
+    dynamics and the controlled ones still follow the linear error dynamics exactly.
     """
-    e, e_dot, _ = pose_errors(eta, nu, eta_d, eta_dot_d)
-    a = mask * (eta_ddot_d + kd * e_dot + kp * e)
-    nu_dot_d = matvec(J_inv(eta), a - matvec(J_dot(eta, nu), nu))
-    tau = matvec(mat6(p, P_M), nu_dot_d) + hydro_and_restoring(eta, nu, p)
-    return tau * mask
+    e, e_dot, Jm = pose_errors(eta, nu, eta_d, eta_dot_d)
+    n = hydro_and_restoring(eta, nu, p)
+    JMinv = Jm @ np.ascontiguousarray(mat6(p, P_M_INV))
+    drift = matvec(J_dot(eta, nu), nu) - matvec(JMinv, n)  # eta_ddot at tau = 0
+    k = controlled.shape[0]
+    G = np.empty((k, k))
+    rhs = np.empty(k)
+    for a_i in range(k):
+        i = controlled[a_i]
+        rhs[a_i] = eta_ddot_d[i] + kd[i] * e_dot[i] + kp[i] * e[i] - drift[i]
+        for b_i in range(k):
+            G[a_i, b_i] = JMinv[i, actuated[b_i]]
+    u = np.linalg.solve(G, rhs)
+    tau = np.zeros(6)
+    for b_i in range(k):
+        tau[actuated[b_i]] = u[b_i]
+    return tau
 
 
 @njit(cache=True)

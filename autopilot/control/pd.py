@@ -30,8 +30,10 @@ class PD(ControlLaw):
 
     def __init__(self, axes: tuple[str, ...], gamma1: np.ndarray, gamma2: np.ndarray):
         super().__init__(axes)
-        self.gamma1 = _positive(np.asarray(gamma1, dtype=np.float64) * self.mask, self.mask, "gamma1")
-        gamma2 = np.asarray(gamma2, dtype=np.float64) * self.mask
+        self.gamma1 = _positive(gamma1, self.mask, "gamma1")
+        gamma2 = np.asarray(gamma2, dtype=np.float64)
+        if gamma2.shape == (6,):
+            gamma2 = gamma2 * self.mask
         if gamma2.shape != (6,) or not np.all(np.isfinite(gamma2)) or np.any(gamma2 < 0):
             raise ConfigError(f"must be six finite gains >= 0, got {gamma2.tolist()}", key="gamma2")
         self.gamma2 = np.ascontiguousarray(gamma2)

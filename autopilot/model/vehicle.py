@@ -16,13 +16,13 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from autopilot.config import Table
+from autopilot.config import REQUIRED, Table
 from autopilot.errors import ConfigError
 from autopilot.model import dynamics, kinematics
 from autopilot.model.dynamics import ModelArrays
 
-#: Standard gravity (m/s²), used to turn masses and displaced volumes into forces.
-GRAVITY = 9.80665
+from autopilot.model.constants import GRAVITY
+from autopilot.model.thrust_curve import ThrustCurve
 
 FIDELITIES = ("seed", "full")
 
@@ -32,7 +32,9 @@ class ThrusterSpec:
     """One thruster as mounted: geometry in body (FRD), wiring and limits.
 
     ``axis_body`` is the unit direction of positive (forward) thrust; ``reversed`` is the
-    ESC wiring sign, kept apart from geometry as ArduSub's ``MOT_n_DIRECTION`` is.
+    ESC wiring sign, kept apart from geometry as ArduSub's ``MOT_n_DIRECTION`` is: the
+    command on the wire is mirrored about neutral, and the thruster mirrors it back.
+    ``curve`` is its steady thrust curve (None: no command mapping is known).
     """
 
     name: str
@@ -43,6 +45,7 @@ class ThrusterSpec:
     max_reverse_n: float
     time_constant_s: float
     channel: int
+    curve: ThrustCurve | None = None
 
 
 @dataclass(frozen=True)
@@ -174,10 +177,13 @@ def _vec(value: Any, n: int, name: str) -> np.ndarray:
 # Validation of a vehicle file
 
 
-def vehicle_from_config(raw: Mapping[str, Any], *, source: str | None = None) -> VehicleParams:
+def vehicle_from_config(
+    raw: Mapping[str, Any], *, source: str | None = None, curves: Mapping[str, ThrustCurve] | None = None
+) -> VehicleParams:
     """Validate one vehicle table (a parsed ``configs/vehicles/*.toml``) into :class:`VehicleParams`.
 
-    Raises :class:`ConfigError` naming the file and the key; nothing is half-loaded.
+    ``curves`` are the thrust curves thrusters may name (``curve = "t200-16v"``). Raises
+    :class:`ConfigError` naming the file and the key; nothing is half-loaded.
     """
     top = Table(raw, source=source)
     name = top.string("name")
@@ -188,12 +194,16 @@ def vehicle_from_config(raw: Mapping[str, Any], *, source: str | None = None) ->
     rb = top.table("rigid_body")
     mass = rb.number("mass_kg", min=0.0, min_exclusive=True, max=1e6)
     if rb.has("inertia_matrix_kg_m2"):
-        inertia = rb.matrix("inertia_matrix_kg_m2", (3, 3))
+        inertia_key = "inertia_matrix_kg_m2"
+        inertia = rb.matrix(inertia_key, (3, 3))
+        if not np.allclose(inertia, inertia.T, atol=1e-12 * max(1.0, np.abs(inertia).max())):
+            raise rb.error(inertia_key, "must be symmetric")
     else:
-        inertia = np.diag(rb.vector("inertia_kg_m2", 3, min=0.0))
+        inertia_key = "inertia_kg_m2"
+        inertia = np.diag(rb.vector(inertia_key, 3, min=0.0))
     r_g = rb.vector("r_g_body_m", 3, [0.0, 0.0, 0.0], min=-100.0, max=100.0)
     rb.reject_unknown()
-    _check_spd(inertia, rb, "inertia_kg_m2", semi=False, what="inertia")
+    _check_spd(inertia, rb, inertia_key, semi=False, what="inertia")
 
     am = top.table("added_mass")
     if am.has("matrix"):
@@ -223,7 +233,7 @@ def vehicle_from_config(raw: Mapping[str, Any], *, source: str | None = None) ->
     r_b = rs.vector("r_b_body_m", 3, [0.0, 0.0, 0.0], min=-100.0, max=100.0)
     rs.reject_unknown()
 
-    thrusters = tuple(_thruster_from_table(t) for t in top.tables("thrusters"))
+    thrusters = tuple(_thruster_from_table(t, curves or {}) for t in top.tables("thrusters"))
     _check_unique([t.name for t in thrusters], top, "thrusters", "name")
     _check_unique([t.channel for t in thrusters], top, "thrusters", "channel")
     top.reject_unknown()
@@ -265,7 +275,7 @@ def _check_unique(values: list, table: Table, key: str, field_name: str) -> None
         seen.add(value)
 
 
-def _thruster_from_table(t: Table) -> ThrusterSpec:
+def _thruster_from_table(t: Table, curves: Mapping[str, ThrustCurve]) -> ThrusterSpec:
     name = t.string("name")
     position = t.vector("position_body_m", 3, min=-100.0, max=100.0)
     axis = t.vector("axis_body", 3)
@@ -274,15 +284,32 @@ def _thruster_from_table(t: Table) -> ThrusterSpec:
         raise t.error("axis_body", f"thruster {name!r}: axis must not be zero")
     if abs(norm - 1.0) > 1e-3:
         raise t.error("axis_body", f"thruster {name!r}: axis must be a unit vector, |axis| = {norm:.6g}")
+    curve = None
+    if t.has("curve"):
+        curve_name = t.string("curve")
+        if curve_name not in curves:
+            raise t.error("curve", f"thruster {name!r}: unknown thrust curve {curve_name!r}; known: {', '.join(sorted(curves)) or 'none'}")
+        curve = curves[curve_name]
+    forward_default = curve.max_forward_n if curve is not None else None
+    reverse_default = curve.max_reverse_n if curve is not None else None
+    max_forward = t.number("max_forward_n", REQUIRED if forward_default is None else forward_default, min=0.0, min_exclusive=True)
+    max_reverse = t.number("max_reverse_n", REQUIRED if reverse_default is None else reverse_default, min=0.0, min_exclusive=True)
+    if curve is not None and (max_forward > curve.max_forward_n * (1 + 1e-9) or max_reverse > curve.max_reverse_n * (1 + 1e-9)):
+        raise t.error(
+            "max_forward_n",
+            f"thruster {name!r}: limits {max_forward:g} / -{max_reverse:g} N exceed its curve "
+            f"{curve.name!r} ({curve.max_forward_n:.4g} / -{curve.max_reverse_n:.4g} N)",
+        )
     spec = ThrusterSpec(
         name=name,
         position_body_m=position,
         axis_body=axis / norm,
         reversed=t.boolean("reversed", False),
-        max_forward_n=t.number("max_forward_n", min=0.0, min_exclusive=True),
-        max_reverse_n=t.number("max_reverse_n", min=0.0, min_exclusive=True),
+        max_forward_n=max_forward,
+        max_reverse_n=max_reverse,
         time_constant_s=t.number("time_constant_s", 0.0, min=0.0, max=10.0),
         channel=t.integer("channel", min=1, max=32),
+        curve=curve,
     )
     t.reject_unknown()
     return spec

@@ -1,0 +1,72 @@
+"""What every allocator takes and returns, and the registry allocators are found by name in.
+
+An allocator turns a body wrench into thruster forces for one :class:`ThrusterLayout` and a
+set of controlled body DOFs. It reports the forces, the wrench they actually make (all six
+components: what the uncontrolled DOFs get too) and which thrusters hit a limit.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from autopilot.allocation.effectiveness import WRENCH, ThrusterLayout
+from autopilot.errors import UnknownNameError
+
+
+@dataclass(frozen=True)
+class Allocation:
+    """Thruster forces (n,) in N, the body wrench B f they achieve (6,), saturation flags (n,)."""
+
+    forces_n: np.ndarray
+    achieved_body: np.ndarray
+    saturated: np.ndarray
+
+    @property
+    def any_saturated(self) -> bool:
+        return bool(self.saturated.any())
+
+
+class Allocator(ABC):
+    """Allocates the wrench components ``dofs`` (indices into tau) over ``layout``."""
+
+    name: str = ""
+
+    def __init__(self, layout: ThrusterLayout, axes: tuple[str, ...]):
+        self.layout = layout
+        self.axes = tuple(axes)
+        self.dofs = np.array(layout.wrench_dofs(self.axes), dtype=np.int64)
+
+    @property
+    def dof_names(self) -> tuple[str, ...]:
+        return tuple(WRENCH[d] for d in self.dofs)
+
+    @abstractmethod
+    def allocate(self, tau_body: np.ndarray) -> Allocation:
+        """Forces for the body wrench ``tau_body`` (6,); components outside ``dofs`` are ignored."""
+
+
+#: Allocator factories by the name used in configs.
+ALLOCATORS: dict[str, Callable[..., Allocator]] = {}
+
+
+def register_allocator(name: str) -> Callable[[type[Allocator]], type[Allocator]]:
+    def decorate(cls: type[Allocator]) -> type[Allocator]:
+        if name in ALLOCATORS:
+            raise ValueError(f"an allocator named {name!r} is already registered")
+        cls.name = name
+        ALLOCATORS[name] = cls
+        return cls
+
+    return decorate
+
+
+def build_allocator(name: str, layout: ThrusterLayout, axes: tuple[str, ...], **options) -> Allocator:
+    try:
+        factory = ALLOCATORS[name]
+    except KeyError:
+        raise UnknownNameError(f"unknown allocator {name!r}; known: {', '.join(sorted(ALLOCATORS))}", key="allocator") from None
+    return factory(layout, axes, **options)
