@@ -28,6 +28,11 @@ A scenario file (``configs/scenarios/*.toml``)::
     [control.gains.pd]                 # optional explicit gains per controlled axis
     gamma1 = [...]
 
+    [actuators]
+    mode = "ideal"                     # or "thrusters": allocate, command, fly the vehicle's thrusters
+    allocator = "priority"             # or "pseudo-inverse"
+    slew_rate_n_per_s = 400.0          # optional autopilot-side rate limit per thruster
+
     [metrics]
     transient_s = 30.0                 # "max error after the transient" starts here
     settling_fraction = 0.02
@@ -43,6 +48,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from autopilot.allocation import ALLOCATORS, ThrusterLayout
+from autopilot.allocation.commands import CommandCodec
 from autopilot.config import Table
 from autopilot.control import AXES, LAWS, ControlLaw, MatchedDynamics, build_law
 from autopilot.errors import ConfigError, UnknownNameError
@@ -59,6 +66,17 @@ class MetricsSpec:
     transient_s: float
     settling_fraction: float
     settling_floor: np.ndarray  # per controlled axis, SI (m, rad)
+
+
+@dataclass(frozen=True)
+class ActuatorSpec:
+    """``ideal``: the plant gets the law's wrench. ``thrusters``: the wrench is allocated
+    (``allocator``), turned into PWM commands (with ``slew_rate_n_per_s``) and flown through
+    the vehicle's thrusters (curve, lag, saturation)."""
+
+    mode: str = "ideal"
+    allocator: str = "priority"
+    slew_rate_n_per_s: float | None = None
 
 
 @dataclass(frozen=True)
@@ -87,6 +105,7 @@ class Scenario:
     control: ControlSpec
     metrics: MetricsSpec
     current_table: Mapping[str, Any] | None = None
+    actuators: ActuatorSpec = ActuatorSpec()
 
     @property
     def steps(self) -> int:
@@ -175,6 +194,16 @@ def scenario_from_config(raw: Mapping[str, Any], *, source: str) -> Scenario:
         overrides=overrides,
     )
 
+    act = top.table("actuators", required=False)
+    actuators = ActuatorSpec(
+        mode=act.string("mode", "ideal", choices=("ideal", "thrusters")),
+        allocator=act.string("allocator", "priority", choices=ALLOCATORS),
+        slew_rate_n_per_s=act.number("slew_rate_n_per_s", None, min=0.0, min_exclusive=True) if act.has("slew_rate_n_per_s") else None,
+    )
+    act.reject_unknown()
+    if actuators.mode == "thrusters":
+        check_thruster_layout(vehicle, axes, source)
+
     met = top.table("metrics", required=False)
     floor = met.vector("settling_floor", n, [0.05 if a not in ANGLE_AXES else 1.0 for a in axes], min=0.0)
     floor = np.array([math.radians(f) if a in ANGLE_AXES else f for a, f in zip(axes, floor)])
@@ -200,10 +229,23 @@ def scenario_from_config(raw: Mapping[str, Any], *, source: str) -> Scenario:
         control=control,
         metrics=metrics,
         current_table=current_table,
+        actuators=actuators,
     )
     for law in laws:  # build each law once now, so that bad gains fail at load time
         scenario.law(law)
     return scenario
+
+
+def check_thruster_layout(vehicle: VehicleParams, axes: tuple[str, ...], source: str) -> None:
+    """A vehicle flown through its thrusters needs some, each with a curve, able to act on ``axes``."""
+    if not vehicle.thrusters:
+        raise ConfigError(f"vehicle {vehicle.name!r} has no thrusters to fly with", source=source, key="actuators.mode")
+    try:
+        layout = ThrusterLayout.from_specs(vehicle.thrusters)
+        layout.wrench_dofs(axes)
+        CommandCodec(layout)
+    except ConfigError as exc:
+        raise ConfigError(f"vehicle {vehicle.name!r}: {exc}", source=source, key="actuators.mode") from exc
 
 
 def _expand(axes: tuple[str, ...], values: np.ndarray) -> np.ndarray:

@@ -2,7 +2,7 @@
 
 When the pseudo-inverse solution lies within every thruster's limits it is returned as it
 is (it is exact and of least weighted norm). Otherwise the allocator solves, level by level
-of the priority list (default: depth and heading, then surge and sway, then roll and pitch),
+of the priority list (default: roll and pitch, then depth and heading, then surge and sway),
 
     level l:  min_f ‖B_l f - tau_l‖²   s.t.  f_min <= f <= f_max,  B_j f = achieved_j for j < l
 
@@ -22,8 +22,10 @@ from autopilot.allocation.effectiveness import AXIS_TO_WRENCH, WRENCH, ThrusterL
 from autopilot.allocation.pseudo_inverse import weighted_pseudo_inverse
 from autopilot.errors import ConfigError
 
-#: Depth and heading first, then the horizontal position.
-DEFAULT_PRIORITY = (("z", "psi"), ("x", "y"), ("phi", "theta"))
+#: Roll and pitch (where controlled) first, then depth and heading, then the horizontal
+#: position: a vehicle that gives up its roll and pitch moments to push harder in depth or
+#: forwards tumbles (the BlueROV2 Heavy on the seed's paths did, with attitude ranked lower).
+DEFAULT_PRIORITY = (("phi", "theta"), ("z", "psi"), ("x", "y"))
 
 
 @register_allocator("priority")

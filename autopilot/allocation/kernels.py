@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from autopilot.linalg import solve_small
+
 
 @njit(cache=True)
 def clip_and_wrench(f, B, f_min, f_max):
@@ -41,44 +43,6 @@ def pinv_forces(P, dofs, tau):
             acc += P[i, j] * tau[dofs[j]]
         f[i] = acc
     return f
-
-
-@njit(cache=True)
-def solve_small(K, rhs):
-    """Solve K x = rhs by Gaussian elimination with partial pivoting; (x, False) when K is
-    singular to working precision (a pivot below 1e-12 of the largest entry)."""
-    n = rhs.shape[0]
-    M = K.copy()
-    x = rhs.copy()
-    big = 0.0
-    for i in range(n):
-        for j in range(n):
-            big = max(big, abs(M[i, j]))
-    if big == 0.0:
-        return x, False
-    for col in range(n):
-        piv = col
-        for r in range(col + 1, n):
-            if abs(M[r, col]) > abs(M[piv, col]):
-                piv = r
-        if abs(M[piv, col]) < 1e-12 * big:
-            return x, False
-        if piv != col:
-            for j in range(n):
-                M[col, j], M[piv, j] = M[piv, j], M[col, j]
-            x[col], x[piv] = x[piv], x[col]
-        for r in range(col + 1, n):
-            factor = M[r, col] / M[col, col]
-            if factor != 0.0:
-                for j in range(col, n):
-                    M[r, j] -= factor * M[col, j]
-                x[r] -= factor * x[col]
-    for col in range(n - 1, -1, -1):
-        acc = x[col]
-        for j in range(col + 1, n):
-            acc -= M[col, j] * x[j]
-        x[col] = acc / M[col, col]
-    return x, True
 
 
 @njit(cache=True)
@@ -153,7 +117,7 @@ def box_qp(H, c, A, b, lo, hi, x0, max_iter):
             # current iterate every time, so the equalities do not drift
             K[m + e, m + e] = -delta
         if size > 0:
-            sol, ok = solve_small(K, rhs)
+            sol, ok = solve_small(K, rhs, 1e-12)
             if not ok:  # not seen with a positive definite H; least squares as the last resort
                 sol = np.linalg.lstsq(K, rhs, rcond=1e-12)[0]
         else:

@@ -19,6 +19,7 @@ never sees the current.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -26,7 +27,7 @@ import numpy as np
 from autopilot.control import kernels
 from autopilot.control.base import ControlLaw, LawOutput, VehicleState, register_law
 from autopilot.control.gains import MatchedDynamics
-from autopilot.errors import ConfigError
+from autopilot.errors import ConfigError, SingularityError
 from autopilot.model.kinematics import check_pitch
 from autopilot.model.vehicle import VehicleModel
 from autopilot.reference import ReferenceSample
@@ -64,6 +65,11 @@ class ComputedTorque(ControlLaw):
         tau = kernels.computed_torque(
             eta, nu, reference.eta, reference.eta_dot, reference.eta_ddot, self.kp, self.kd, self.controlled, self.actuated, self.model.packed
         )
+        if not math.isfinite(tau.sum()):
+            raise SingularityError(
+                f"at roll {math.degrees(eta[3]):.2f} deg, pitch {math.degrees(eta[4]):.2f} deg the actuated wrench "
+                f"({', '.join('XYZKMN'[i] for i in self.actuated)}) cannot drive the controlled axes ({', '.join(self.axes)})"
+            )
         return LawOutput(tau, memory)
 
     def gains(self) -> dict[str, list[float]]:

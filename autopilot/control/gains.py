@@ -15,6 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from autopilot.errors import ConfigError
+
 
 @dataclass(frozen=True)
 class MatchedDynamics:
@@ -22,6 +24,13 @@ class MatchedDynamics:
 
     natural_frequency_rad_s: np.ndarray
     damping_ratio: np.ndarray
+
+    def __post_init__(self) -> None:
+        for name in ("natural_frequency_rad_s", "damping_ratio"):
+            values = np.asarray(getattr(self, name), dtype=np.float64)
+            if values.shape != (6,) or not np.all(np.isfinite(values)) or np.any(values < 0):
+                raise ConfigError(f"must be six finite values >= 0 (0 on uncontrolled axes), got {values.tolist()}", key=name)
+            object.__setattr__(self, name, values)
 
     def computed_torque(self) -> tuple[np.ndarray, np.ndarray]:
         w, z = self.natural_frequency_rad_s, self.damping_ratio

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from autopilot.linalg import solve_small
 from autopilot.model.dynamics import P_M_INV, hydro_and_restoring, mat6, matvec
 from autopilot.model.kinematics import J, J_dot, J_inv, ssa
 
@@ -34,6 +35,8 @@ def computed_torque(eta, nu, eta_d, eta_dot_d, eta_ddot_d, kp, kd, controlled, a
     With all six axes controlled this is DESIGN.md §3's tau = M J⁻¹ (a - J_dot nu) + n; with
     fewer, the uncontrolled axes (roll and pitch on the seed's vehicle) move under their own
     dynamics and the controlled ones still follow the linear error dynamics exactly.
+    Returns NaNs when that system is singular (roll at ±90° takes the yaw moment's grip on
+    heading away); the law turns them into a SingularityError.
     """
     e, e_dot, Jm = pose_errors(eta, nu, eta_d, eta_dot_d)
     n = hydro_and_restoring(eta, nu, p)
@@ -47,8 +50,11 @@ def computed_torque(eta, nu, eta_d, eta_dot_d, eta_ddot_d, kp, kd, controlled, a
         rhs[a_i] = eta_ddot_d[i] + kd[i] * e_dot[i] + kp[i] * e[i] - drift[i]
         for b_i in range(k):
             G[a_i, b_i] = JMinv[i, actuated[b_i]]
-    u = np.linalg.solve(G, rhs)
+    u, ok = solve_small(G, rhs, 1e-6)
     tau = np.zeros(6)
+    if not ok:  # the actuated wrench has (almost) no grip on a controlled axis
+        tau[:] = np.nan
+        return tau
     for b_i in range(k):
         tau[actuated[b_i]] = u[b_i]
     return tau

@@ -110,7 +110,8 @@ class ThrustCurve:
 
     def thrust(self, pwm_us: np.ndarray | float) -> np.ndarray:
         """Steady thrust (N) at a pulse width, clamped to the table's ends."""
-        return np.interp(np.clip(pwm_us, self.min_pwm_us, self.max_pwm_us), self.pwm_us, self.thrust_n)
+        # np.interp clamps to the table's ends, which lie within [min_pwm_us, max_pwm_us]
+        return np.interp(pwm_us, self.pwm_us, self.thrust_n)
 
     def pwm(self, thrust_n: np.ndarray | float) -> np.ndarray:
         """The pulse width (µs) for a thrust (N): see the module docstring for the dead band."""

@@ -488,7 +488,9 @@ def test_non_positive_gains_are_config_errors(law_name, omega, zeta):
     ],
 )
 def test_computed_torque_non_positive_kd_is_a_config_error(omega, zeta):
-    with pytest.raises(ConfigError, match="kd"):
+    # a negative frequency is refused where the closed-loop design is given, zero damping
+    # where it turns into K_d = 0
+    with pytest.raises(ConfigError, match="kd|natural_frequency_rad_s"):
         computed_torque(model_for("seed-auv", "seed"), SEED_AXES, np.array(omega), np.array(zeta))
 
 
@@ -517,7 +519,7 @@ def test_bad_gain_overrides_are_config_errors(law_name, overrides):
 
 @pytest.mark.parametrize("law_name", ["computed-torque", "pd"])
 def test_gains_of_uncontrolled_axes_are_ignored(law_name):
-    omega = np.array([1.0, 1.0, 1.0, 0.0, -3.0, 1.0])  # roll and pitch are not controlled
+    omega = np.array([1.0, 1.0, 1.0, 0.0, 7.0, 1.0])  # roll and pitch are not controlled
     law = build_law(
         law_name, model=model_for("seed-auv", "seed"), axes=SEED_AXES, dynamics=MatchedDynamics(omega, np.ones(6))
     )
@@ -537,6 +539,26 @@ def test_laws_raise_at_the_pitch_singularity(law_name):
     state = VehicleState(np.array([0.0, 0.0, 0.0, 0.0, math.pi / 2, 0.0]), np.zeros(6))
     with pytest.raises(SingularityError):
         law.compute(0.0, state, SETPOINT.sample(0.0))
+
+
+@pytest.mark.parametrize("fidelity", ["seed", "full"])
+@pytest.mark.parametrize("phi", [math.pi / 2, -math.pi / 2, math.pi / 2 - 1e-9])
+def test_computed_torque_does_not_silently_demand_an_unbounded_wrench_at_roll_90(fidelity, phi):
+    # With x, y, z, psi controlled and the roll/pitch moments left at zero, psi_ddot depends
+    # on the yaw moment through cos(phi)/cos(theta) only: at roll ±90° the heading cannot be
+    # driven by N. Like the pitch singularity (DESIGN.md §2: "detect and report, do not
+    # divide by zero silently") the law must report it (SingularityError) or stay bounded,
+    # not return a yaw moment of ~1e17 N m.
+    model = model_for("seed-auv", fidelity)
+    law = computed_torque(model, SEED_AXES, np.ones(6), np.ones(6))
+    state = VehicleState(np.array([0.0, 0.0, 0.0, phi, 0.0, 0.0]), np.zeros(6))
+    reference = Setpoint((1.0, 1.0, 1.0, 0.0, 0.0, 0.5)).sample(0.0)
+    try:
+        tau = law.compute(0.0, state, reference).tau_body
+    except SingularityError:
+        return
+    assert np.all(np.isfinite(tau))
+    assert np.abs(tau).max() < 1e6, tau
 
 
 @pytest.mark.parametrize("law_name", ["computed-torque", "pd"])
