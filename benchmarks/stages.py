@@ -76,4 +76,43 @@ def compare_wall() -> list[Measurement]:
     return [summarise("compare seed-path1 100 s, both laws (wall)", "s", samples, 2.0, "5 repeats")]
 
 
-STAGES = [plant_step, law_evaluation, compare_wall]
+def allocation() -> list[Measurement]:
+    """Issue 3 goals: pseudo-inverse <= 10 µs median for 8 thrusters, the constrained allocator
+    <= 100 µs median when saturating, force -> command <= 5 µs for 8 thrusters."""
+    from autopilot.allocation import ThrusterLayout, build_allocator
+    from autopilot.allocation.commands import CommandCodec
+
+    layout = ThrusterLayout.from_specs(load_vehicle("bluerov2-heavy").thrusters)
+    axes = ("x", "y", "z", "phi", "theta", "psi")
+    rng = np.random.default_rng(3)
+    feasible = layout.B @ rng.uniform(-15.0, 15.0, layout.n)  # well inside the limits
+    saturating = np.array([250.0, -180.0, 300.0, 10.0, -8.0, 20.0])
+    pinv = build_allocator("pseudo-inverse", layout, axes)
+    prio = build_allocator("priority", layout, axes)
+    assert not prio.allocate(feasible).any_saturated and prio.allocate(saturating).any_saturated
+    # a varied saturating set, so that the active-set solver's path is not one lucky case
+    demands = [saturating * s for s in rng.uniform(0.7, 1.5, 64)]
+    cycle = iter(range(10**9))
+    codec = CommandCodec(layout, slew_rate_n_per_s=400.0)
+    forces = rng.uniform(-30.0, 40.0, layout.n)
+    memory = codec.initial_memory()
+    return [
+        measure("allocate pseudo-inverse, 8 thrusters", lambda: pinv.allocate(feasible), goal_us=10.0),
+        measure("allocate priority, feasible (pinv path)", lambda: prio.allocate(feasible)),
+        measure(
+            "allocate priority, saturating",
+            lambda: prio.allocate(demands[next(cycle) % len(demands)]),
+            goal_us=100.0,
+            note="64 saturating demands in turn",
+        ),
+        measure("force -> PWM, 8 thrusters (T200 curve)", lambda: layout.thrusters[0].curve.pwm(forces), goal_us=5.0),
+        measure(
+            "codec: slew+range+PWM+norm+raw, 8 thrusters",
+            lambda: codec.encode(forces, 0.01, memory),
+            goal_us=5.0,
+            note="the whole autopilot-side chain",
+        ),
+    ]
+
+
+STAGES = [plant_step, law_evaluation, compare_wall, allocation]

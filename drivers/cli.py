@@ -21,6 +21,7 @@ EPILOG = """\
 examples:
   auvbridge compare seed-path1                 both laws on the seed's path 1, report in out/
   auvbridge compare configs/scenarios/seed-path2.toml --out /tmp/path2
+  auvbridge compare bluerov2-heavy-path1 --actuators ideal   the same path without thruster limits
   auvbridge list                               the vehicles and scenarios shipped in configs/
   auvbridge show-vehicle bluerov2-heavy        a vehicle's validated parameters
 
@@ -53,18 +54,30 @@ class _Progress:
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
+    from sitl.metrics import actuator_metrics
     from sitl.report import all_rows, seed_claims, summary_lines, write_report
     from sitl.runner import run_closed_loop
     from sitl.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
+    if args.actuators and args.actuators != scenario.actuators.mode:
+        from dataclasses import replace
+
+        from sitl.scenario import check_thruster_layout
+
+        if args.actuators == "thrusters":
+            check_thruster_layout(scenario.vehicle, scenario.control.axes, "--actuators")
+        scenario = replace(scenario, actuators=replace(scenario.actuators, mode=args.actuators))
     laws = args.laws or list(scenario.control.laws)
     for law in laws:
         if law not in scenario.control.laws:
             scenario = _with_laws(scenario, laws)
             break
     out_dir = Path(args.out) if args.out else Path("out") / f"{scenario.name}-{datetime.now(timezone.utc):%Y%m%dT%H%M%SZ}"
-    print(f"compare: {scenario.name} ({scenario.duration_s:g} s, step {scenario.step_s:g} s, laws {', '.join(laws)})")
+    print(
+        f"compare: {scenario.name} ({scenario.duration_s:g} s, step {scenario.step_s:g} s, laws {', '.join(laws)}, "
+        f"{scenario.actuators.mode} actuators)"
+    )
     progress = _Progress()
     started = time.perf_counter()
     results = [run_closed_loop(scenario, law, progress=progress) for law in laws]
@@ -72,6 +85,13 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     files = write_report(scenario, results, out_dir)
     rows = all_rows(scenario, results)
     print("\n".join(summary_lines(rows)))
+    for result in results:
+        act = actuator_metrics(result)
+        if act is not None:
+            print(
+                f"  {act.law}: a thruster at a limit {act.saturation_share:.1%} of the time "
+                f"(most: {act.worst_thruster}, {act.worst_thruster_share:.1%}); peak thrust {act.peak_thrust_n:.1f} N"
+            )
     for claim in seed_claims(rows):
         print(f"  [{'holds' if claim.holds else 'FAILS'}] {claim.text}: {claim.evidence}")
     print(f"simulated in {wall:.2f} s wall; report: {files['metrics_md']}")
@@ -141,6 +161,11 @@ def build_parser() -> argparse.ArgumentParser:
     compare.add_argument("scenario", help="scenario name (configs/scenarios/NAME.toml) or path to a .toml file")
     compare.add_argument("--out", metavar="DIR", help="report folder (default: a new folder under out/)")
     compare.add_argument("--laws", nargs="+", metavar="LAW", help="laws to run (default: the scenario's)")
+    compare.add_argument(
+        "--actuators",
+        choices=("ideal", "thrusters"),
+        help="fly with ideal actuators or through the vehicle's thrusters (default: the scenario's)",
+    )
     compare.set_defaults(func=_cmd_compare)
 
     lst = sub.add_parser("list", help="list the vehicles and scenarios in configs/")

@@ -10,7 +10,11 @@ For the pose error e = eta_d - eta (heading wrapped to (-pi, pi]) of each axis:
   after that peak, in % of the peak |e| (0 for a monotone approach);
 - ``iae``: integral of |e| dt;
 - ``effort``: integral of |tau_i| dt and ``peak_tau`` max |tau_i| for the body wrench
-  component that drives the axis (X for x, Y for y, Z for z, K, M, N for the angles).
+  component that drives the axis (X for x, Y for y, Z for z, K, M, N for the angles), of
+  the wrench that reached the plant (the law's own with ideal actuators).
+
+With thrusters, :func:`actuator_metrics` adds per run: the share of control steps in which
+any thruster was at a limit, the worst thruster's share, and peak and mean |thrust|.
 """
 
 from __future__ import annotations
@@ -86,7 +90,7 @@ def axis_metrics(result: RunResult, spec: MetricsSpec, axes: tuple[str, ...]) ->
         angle = i in ANGLE_INDICES
         scale = math.degrees(1.0) if angle else 1.0  # reported in deg for angles
         band = max(spec.settling_fraction * float(np.max(np.abs(e))), float(spec.settling_floor[k]))
-        tau_i = np.abs(result.tau_body[:, i])
+        tau_i = np.abs(result.applied[:, i])
         rows.append(
             AxisMetrics(
                 law=result.law,
@@ -102,3 +106,32 @@ def axis_metrics(result: RunResult, spec: MetricsSpec, axes: tuple[str, ...]) ->
             )
         )
     return rows
+
+
+@dataclass(frozen=True)
+class ActuatorMetrics:
+    law: str
+    saturation_share: float  # of control steps with any thruster at a limit
+    worst_thruster: str
+    worst_thruster_share: float
+    peak_thrust_n: float
+    mean_abs_thrust_n: float
+
+    def as_row(self) -> dict[str, float | str]:
+        return asdict(self)
+
+
+def actuator_metrics(result: RunResult) -> ActuatorMetrics | None:
+    rec = result.thrusters
+    if rec is None:
+        return None
+    per_thruster = rec.saturated.mean(axis=0)
+    worst = int(np.argmax(per_thruster))
+    return ActuatorMetrics(
+        law=result.law,
+        saturation_share=float(rec.saturated.any(axis=1).mean()),
+        worst_thruster=rec.names[worst],
+        worst_thruster_share=float(per_thruster[worst]),
+        peak_thrust_n=float(np.abs(rec.thrust_n).max()),
+        mean_abs_thrust_n=float(np.abs(rec.thrust_n).mean()),
+    )

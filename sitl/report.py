@@ -16,7 +16,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from autopilot.control import AXES
-from sitl.metrics import AxisMetrics, axis_metrics
+from sitl.metrics import ActuatorMetrics, AxisMetrics, actuator_metrics, axis_metrics
 from sitl.runner import RunResult
 from sitl.scenario import Scenario
 
@@ -84,6 +84,8 @@ def write_report(scenario: Scenario, results: list[RunResult], out_dir: Path) ->
         files[f"plot_{axis}"] = _axis_plot(scenario, results, axis, out_dir / f"{axis}.png")
     files["plot_xy"] = _trajectory_plot(scenario, results, out_dir / "trajectory_xy.png")
     files["plot_tau"] = _wrench_plot(scenario, results, out_dir / "wrench.png")
+    if any(r.thrusters is not None for r in results):
+        files["plot_thrusters"] = _thruster_plot(scenario, results, out_dir / "thrusters.png")
     files["metrics_csv"] = _write_csv(rows, out_dir / "metrics.csv")
     files["metrics_md"] = _write_markdown(scenario, results, rows, out_dir / "report.md")
     return files
@@ -144,14 +146,51 @@ def _wrench_plot(scenario: Scenario, results: list[RunResult], path: Path) -> Pa
     for ax, i in zip(axes, shown):
         for result in results:
             color, style = LAW_STYLE.get(result.law, (None, "-"))
-            ax.plot(result.t, result.tau_body[:, i], color=color, ls=style, lw=1.0, label=result.law)
+            ax.plot(result.t, result.applied[:, i], color=color, ls=style, lw=1.0, label=result.law)
         ax.set_ylabel(names[i])
         ax.grid(True, alpha=0.3)
-    axes[0].set_title(f"{scenario.name}: body wrench commanded")
+    axes[0].set_title(f"{scenario.name}: body wrench applied")
     axes[0].legend(loc="best")
     axes[-1].set_xlabel("time [s]")
     fig.savefig(path)
     return path
+
+
+def _thruster_plot(scenario: Scenario, results: list[RunResult], path: Path) -> Path:
+    with_thrusters = [r for r in results if r.thrusters is not None]
+    fig = _figure(8.0, 2.6 * len(with_thrusters))
+    axes = fig.subplots(len(with_thrusters), 1, sharex=True, squeeze=False)[:, 0]
+    for ax, result in zip(axes, with_thrusters):
+        rec = result.thrusters
+        for j, name in enumerate(rec.names):
+            ax.plot(result.t, rec.thrust_n[:, j], lw=0.9, label=name)
+        ax.axhline(float(rec.f_max.max()), color="grey", lw=0.8, ls=":")
+        ax.axhline(float(rec.f_min.min()), color="grey", lw=0.8, ls=":")
+        ax.set_ylabel("thrust [N]")
+        ax.set_title(f"{scenario.name}: {result.law}, thrust per thruster (limits dotted)")
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize=7, ncol=2)
+    axes[-1].set_xlabel("time [s]")
+    fig.savefig(path)
+    return path
+
+
+ACTUATOR_COLUMNS = [
+    ("law", "law", "{}"),
+    ("saturation_share", "time with a thruster at a limit", "{:.1%}"),
+    ("worst_thruster", "most saturated thruster", "{}"),
+    ("worst_thruster_share", "its share", "{:.1%}"),
+    ("peak_thrust_n", "peak |thrust| [N]", "{:.4g}"),
+    ("mean_abs_thrust_n", "mean |thrust| [N]", "{:.4g}"),
+]
+
+
+def actuator_markdown(rows: list[ActuatorMetrics]) -> str:
+    lines = ["| " + " | ".join(c[1] for c in ACTUATOR_COLUMNS) + " |", "|" + "---|" * len(ACTUATOR_COLUMNS)]
+    for row in rows:
+        values = row.as_row()
+        lines.append("| " + " | ".join(fmt.format(values[key]) for key, _, fmt in ACTUATOR_COLUMNS) + " |")
+    return "\n".join(lines)
 
 
 def _write_csv(rows: list[AxisMetrics], path: Path) -> Path:
@@ -186,7 +225,13 @@ def _write_markdown(scenario: Scenario, results: list[RunResult], rows: list[Axi
         f"- vehicle `{scenario.vehicle.name}` at fidelity `{scenario.fidelity}`; "
         f"law model fidelity `{scenario.control.model_fidelity}`",
         f"- {scenario.duration_s:g} s at a {scenario.step_s:g} s step (RK4, wrench held over each step); "
-        "ideal actuators; the laws see the true state",
+        + (
+            "ideal actuators"
+            if scenario.actuators.mode == "ideal"
+            else f"through the vehicle's {len(scenario.vehicle.thrusters)} thrusters (allocator `{scenario.actuators.allocator}`, "
+            f"slew limit {scenario.actuators.slew_rate_n_per_s or 'none'} N/s, thrust curve, lag, saturation)"
+        )
+        + "; the laws see the true state",
         f"- controlled axes: {', '.join(scenario.control.axes)}; metrics: transient {scenario.metrics.transient_s:g} s, "
         f"settling band max({scenario.metrics.settling_fraction:g} x peak error, floor)",
         "",
@@ -198,6 +243,9 @@ def _write_markdown(scenario: Scenario, results: list[RunResult], rows: list[Axi
         out.append(f"- `{result.law}`: {gains} (per axis {', '.join(scenario.control.axes)})")
     out += ["", "## Metrics", "", "Angles in degrees; ∫|τ|dt and peak |τ| are of the body wrench component of the axis (X, Y, Z, N).", ""]
     out.append(metrics_markdown(rows))
+    actuator_rows = [a for a in (actuator_metrics(r) for r in results) if a is not None]
+    if actuator_rows:
+        out += ["", "## Thrusters", "", actuator_markdown(actuator_rows)]
     claims = seed_claims(rows)
     if claims:
         out += ["", "## The seed's claims, in numbers", ""]
@@ -206,7 +254,10 @@ def _write_markdown(scenario: Scenario, results: list[RunResult], rows: list[Axi
     out += ["", "## Plots", ""]
     for axis in scenario.control.axes:
         out.append(f"- ![{axis}]({axis}.png)")
-    out += ["- ![top view](trajectory_xy.png)", "- ![wrench](wrench.png)", ""]
+    out += ["- ![top view](trajectory_xy.png)", "- ![wrench](wrench.png)"]
+    if actuator_rows:
+        out.append("- ![thrusters](thrusters.png)")
+    out.append("")
     path.write_text("\n".join(out))
     return path
 

@@ -13,10 +13,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from autopilot.allocation.effectiveness import ThrusterLayout
 from autopilot.errors import ConfigError
-from autopilot.model.thrust_curve import RAW_COMMAND_MAX
+from autopilot.model.thrust_curve import RAW_COMMAND_MAX, _interp_increasing
 
 
 @dataclass(frozen=True)
@@ -46,30 +47,73 @@ class CommandCodec:
                 raise ConfigError("slew rates must be > 0 N/s", key="slew_rate_n_per_s")
         self.sign = np.array([-1.0 if t.reversed else 1.0 for t in layout.thrusters])
         curves = [t.curve for t in layout.thrusters]
-        self._shared_curve = curves[0] if all(c is curves[0] for c in curves) else None
-        self._curves = curves
         self.neutral = np.array([c.neutral_pwm_us for c in curves])
         self.half_range = np.array([c.half_range_us for c in curves])
+        # everything per thruster in two arrays, so that one kernel call does all (numba's
+        # dispatch costs ~0.3 µs per argument)
+        self._per_thruster = np.ascontiguousarray(
+            np.column_stack((layout.f_min, layout.f_max, self.sign, self.neutral, self.half_range, self.slew))
+        )
+        self._tables, self._lengths = _stack_inverse_curves(curves)
 
     def initial_memory(self) -> np.ndarray:
         return np.zeros(self.layout.n)
 
     def encode(self, forces_n: np.ndarray, dt: float, memory: np.ndarray | None = None) -> tuple[ThrusterCommands, np.ndarray]:
-        """Commands for ``forces_n`` (n,) one control period ``dt`` (s) after ``memory``."""
+        """Commands for ``forces_n`` (n,) one control period ``dt`` (s) after ``memory``
+        (the forces last commanded; None: no slew limit this time)."""
         f = np.asarray(forces_n, dtype=np.float64)
-        if memory is not None:  # an infinite slew rate makes this a no-op
-            step = self.slew * dt
-            f = np.minimum(np.maximum(f, memory - step), memory + step)
-        f = np.minimum(np.maximum(f, self.layout.f_min), self.layout.f_max)
-        if self._shared_curve is not None:
-            pwm = self._shared_curve.pwm(f)
-        else:
-            pwm = np.array([c.pwm(v)[0] for c, v in zip(self._curves, f)])
-        wire = self.neutral + self.sign * (pwm - self.neutral)
-        norm = np.minimum(np.maximum((wire - self.neutral) / self.half_range, -1.0), 1.0)
-        raw = np.rint(norm * RAW_COMMAND_MAX).astype(np.int64)
-        return ThrusterCommands(f, wire, norm, raw), f
+        if f.shape != (self.layout.n,):
+            raise ConfigError(f"need {self.layout.n} forces, got shape {f.shape}", key="forces_n")
+        last = f if memory is None else np.asarray(memory, dtype=np.float64)
+        limited, pwm, norm, raw = _encode(f, last, float(dt), self._per_thruster, self._tables, self._lengths)
+        return ThrusterCommands(limited, pwm, norm, raw), limited
 
     def neutral_commands(self) -> ThrusterCommands:
         n = self.layout.n
         return ThrusterCommands(np.zeros(n), self.neutral.copy(), np.zeros(n), np.zeros(n, dtype=np.int64))
+
+
+def _stack_inverse_curves(curves) -> tuple[np.ndarray, np.ndarray]:
+    """(tables n × 4 × k: forward thrust, forward PWM, reverse thrust, reverse PWM; lengths n × 2)."""
+    k = max(max(c.fwd_thrust_n.size, c.rev_thrust_n.size) for c in curves)
+    tables = np.zeros((len(curves), 4, k))
+    lengths = np.zeros((len(curves), 2), dtype=np.int64)
+    for i, c in enumerate(curves):
+        nf, nr = c.fwd_thrust_n.size, c.rev_thrust_n.size
+        lengths[i] = nf, nr
+        tables[i, 0, :nf], tables[i, 1, :nf] = c.fwd_thrust_n, c.fwd_pwm_us
+        tables[i, 2, :nr], tables[i, 3, :nr] = c.rev_thrust_n, c.rev_pwm_us
+    return tables, lengths
+
+
+@njit(cache=True)
+def _encode(f, last, dt, per_thruster, tables, lengths):
+    n = f.shape[0]
+    limited = np.empty(n)
+    pwm = np.empty(n)
+    norm = np.empty(n)
+    raw = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        f_min, f_max, sign, neutral, half_range, slew = per_thruster[i]
+        v = f[i]
+        if not v == v:  # NaN: command neutral rather than pass it on
+            v = 0.0
+        step = slew * dt
+        v = min(max(v, last[i] - step), last[i] + step)
+        v = min(max(v, f_min), f_max)
+        limited[i] = v
+        if v > 0.0:
+            nf = lengths[i, 0]
+            p = _interp_increasing(v, tables[i, 0, :nf], tables[i, 1, :nf])
+        elif v < 0.0:
+            nr = lengths[i, 1]
+            p = _interp_increasing(v, tables[i, 2, :nr], tables[i, 3, :nr])
+        else:
+            p = neutral
+        wire = neutral + sign * (p - neutral)
+        pwm[i] = wire
+        u = min(max((wire - neutral) / half_range, -1.0), 1.0)
+        norm[i] = u
+        raw[i] = int(np.rint(u * RAW_COMMAND_MAX))
+    return limited, pwm, norm, raw

@@ -74,12 +74,10 @@ class PriorityAllocator(Allocator):
 
     def allocate(self, tau_body: np.ndarray) -> Allocation:
         tau = np.asarray(tau_body, dtype=np.float64)
-        f = kernels.pinv_forces(self.P, self.dofs, tau)
         lo, hi = self.layout.f_min, self.layout.f_max
-        if np.all(f <= hi) and np.all(f >= lo):
-            forces, achieved, saturated = kernels.clip_and_wrench(f, self._B, lo, hi)
-            return Allocation(forces, achieved, saturated)
-        x0 = np.minimum(np.maximum(f, lo), hi)
+        x0, achieved, clipped = kernels.pinv_allocate(self.P, self.dofs, tau, self._B, lo, hi)
+        if not clipped.any():
+            return Allocation(x0, achieved, clipped)
         x, _, _ = kernels.lexicographic(self._B_rows, self._level_of_row, tau[self.dofs], self.weights, lo, hi, x0, self._max_iter)
         forces, achieved, _ = kernels.clip_and_wrench(x, self._B, lo, hi)
         tol = 1e-9 * (hi - lo)

@@ -46,6 +46,12 @@ def pinv_forces(P, dofs, tau):
 
 
 @njit(cache=True)
+def pinv_allocate(P, dofs, tau, B, f_min, f_max):
+    """f = P tau[dofs], clipped: (f clipped, B f, saturated flags), in one call."""
+    return clip_and_wrench(pinv_forces(P, dofs, tau), B, f_min, f_max)
+
+
+@njit(cache=True)
 def box_qp(H, c, A, b, lo, hi, x0, max_iter):
     """min ½ xᵀ H x - cᵀ x  subject to  A x = b  and  lo <= x <= hi  (H symmetric PSD).
 

@@ -39,6 +39,7 @@ class PseudoInverseAllocator(Allocator):
         self._B = np.ascontiguousarray(layout.B)
 
     def allocate(self, tau_body: np.ndarray) -> Allocation:
-        f = kernels.pinv_forces(self.P, self.dofs, np.asarray(tau_body, dtype=np.float64))
-        forces, achieved, saturated = kernels.clip_and_wrench(f, self._B, self.layout.f_min, self.layout.f_max)
+        forces, achieved, saturated = kernels.pinv_allocate(
+            self.P, self.dofs, np.asarray(tau_body, dtype=np.float64), self._B, self.layout.f_min, self.layout.f_max
+        )
         return Allocation(forces, achieved, saturated)
