@@ -81,3 +81,60 @@ def test_show_vehicle_and_list():
     assert proc.returncode == 0 and "VECTORED_6DOF" in proc.stdout and "ch 8" in proc.stdout
     proc = _auvbridge("list")
     assert proc.returncode == 0 and "seed-path2" in proc.stdout and "bluerov2-heavy" in proc.stdout
+
+
+def test_compare_through_thrusters_reports_saturation(tmp_path):
+    vehicle = ROOT / "configs" / "vehicles" / "bluerov2-heavy.toml"
+    scenario = tmp_path / "heavy.toml"
+    scenario.write_text(
+        f"""
+name = "heavy-short"
+duration_s = 8.0
+step_s = 0.01
+[plant]
+vehicle = "{vehicle}"
+fidelity = "full"
+[reference]
+kind = "setpoint"
+position_ned_m = [6.0, 0.0, 2.0]
+[control]
+axes = ["x", "y", "z", "phi", "theta", "psi"]
+natural_frequency_rad_s = [1.0, 1.0, 1.0, 4.0, 4.0, 1.0]
+[actuators]
+mode = "thrusters"
+slew_rate_n_per_s = 400.0
+"""
+    )
+    out = tmp_path / "report"
+    proc = _auvbridge("compare", str(scenario), "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    assert "thrusters actuators" in proc.stdout and "at a limit" in proc.stdout
+    assert (out / "thrusters.png").read_bytes()[:4] == b"\x89PNG"
+    text = (out / "report.md").read_text()
+    assert "## Thrusters" in text and "thrusters.png" in text
+    assert any(f"M{n} " in text for n in range(1, 9))  # the most saturated thruster is named
+    # a 6 m step asks for far more than 8 T200 give at first: saturation is reported, not hidden
+    row = next(line for line in text.splitlines() if line.startswith("| computed-torque |") and "%" in line)
+    share = float(row.split("|")[2].strip().rstrip("%"))
+    assert 0.0 < share <= 100.0
+
+
+def test_actuators_override_checks_the_layout(tmp_path):
+    scenario = tmp_path / "roll.toml"
+    scenario.write_text(
+        f"""
+name = "roll"
+duration_s = 1.0
+[plant]
+vehicle = "{ROOT / 'configs' / 'vehicles' / 'seed-auv.toml'}"
+fidelity = "seed"
+[reference]
+kind = "setpoint"
+position_ned_m = [1.0, 0.0, 1.0]
+[control]
+axes = ["x", "y", "z", "phi", "psi"]
+"""
+    )
+    proc = _auvbridge("compare", str(scenario), "--actuators", "thrusters", "--out", str(tmp_path / "o"))
+    assert proc.returncode == 2
+    assert "cannot act independently on K" in proc.stderr and "Traceback" not in proc.stderr
