@@ -102,11 +102,9 @@ def _with_laws(scenario, laws):
     from dataclasses import replace
 
     from autopilot.control import LAWS
-    from autopilot.errors import UnknownNameError
 
     for law in laws:
-        if law not in LAWS:
-            raise UnknownNameError(f"unknown control law {law!r}; known: {', '.join(sorted(LAWS))}", key="--laws")
+        LAWS[law]  # raises UnknownNameError listing the known laws
     return replace(scenario, control=replace(scenario.control, laws=tuple(laws)))
 
 

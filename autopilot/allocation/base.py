@@ -9,12 +9,11 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
 from autopilot.allocation.effectiveness import WRENCH, ThrusterLayout
-from autopilot.errors import UnknownNameError
+from autopilot.registry import Registry
 
 
 @dataclass(frozen=True)
@@ -49,24 +48,11 @@ class Allocator(ABC):
         """Forces for the body wrench ``tau_body`` (6,); components outside ``dofs`` are ignored."""
 
 
-#: Allocator factories by the name used in configs.
-ALLOCATORS: dict[str, Callable[..., Allocator]] = {}
+#: Allocator classes by the name used in configs; each takes (layout, axes, **options).
+ALLOCATORS: Registry = Registry("allocator")
 
-
-def register_allocator(name: str) -> Callable[[type[Allocator]], type[Allocator]]:
-    def decorate(cls: type[Allocator]) -> type[Allocator]:
-        if name in ALLOCATORS:
-            raise ValueError(f"an allocator named {name!r} is already registered")
-        cls.name = name
-        ALLOCATORS[name] = cls
-        return cls
-
-    return decorate
+register_allocator = ALLOCATORS.register
 
 
 def build_allocator(name: str, layout: ThrusterLayout, axes: tuple[str, ...], **options) -> Allocator:
-    try:
-        factory = ALLOCATORS[name]
-    except KeyError:
-        raise UnknownNameError(f"unknown allocator {name!r}; known: {', '.join(sorted(ALLOCATORS))}", key="allocator") from None
-    return factory(layout, axes, **options)
+    return ALLOCATORS.build(name, layout, axes, **options)

@@ -12,11 +12,12 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import Any, Callable, NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
-from autopilot.errors import ConfigError, UnknownNameError
+from autopilot.errors import ConfigError
+from autopilot.registry import Registry
 from autopilot.reference import ReferenceSample
 
 #: The pose axes by name, in eta's order.
@@ -71,25 +72,12 @@ class ControlLaw(ABC):
         """The gains in use, per controlled axis, for reports and the parameter protocol."""
 
 
-#: Law factories by the name used in configs. Each takes (model, axes, gain table) and returns a law.
-LAWS: dict[str, Callable[..., ControlLaw]] = {}
+#: Law factories by the name used in configs. Each takes (model, axes, dynamics, overrides).
+LAWS: Registry = Registry("control law", factory_attribute="from_config")
 
-
-def register_law(name: str) -> Callable[[type[ControlLaw]], type[ControlLaw]]:
-    def decorate(cls: type[ControlLaw]) -> type[ControlLaw]:
-        if name in LAWS:
-            raise ValueError(f"a law named {name!r} is already registered")
-        cls.name = name
-        LAWS[name] = cls.from_config  # type: ignore[attr-defined]
-        return cls
-
-    return decorate
+register_law = LAWS.register
 
 
 def build_law(name: str, **kwargs: Any) -> ControlLaw:
     """The law registered as ``name``, built with the factory's keyword arguments."""
-    try:
-        factory = LAWS[name]
-    except KeyError:
-        raise UnknownNameError(f"unknown control law {name!r}; known: {', '.join(sorted(LAWS))}", key="laws") from None
-    return factory(**kwargs)
+    return LAWS.build(name, **kwargs)

@@ -119,16 +119,21 @@ class ThrustCurve:
         return _thrust_to_pwm(f, self.fwd_thrust_n, self.fwd_pwm_us, self.rev_thrust_n, self.rev_pwm_us, self.neutral_pwm_us)
 
     def normalised(self, pwm_us: np.ndarray) -> np.ndarray:
-        """PWM µs → [-1, 1] about neutral."""
-        return np.clip((np.asarray(pwm_us, dtype=np.float64) - self.neutral_pwm_us) / self.half_range_us, -1.0, 1.0)
+        """PWM µs → [-1, 1] about neutral (NaN → 0, neutral)."""
+        pwm = np.nan_to_num(np.asarray(pwm_us, dtype=np.float64), nan=self.neutral_pwm_us)
+        return np.clip((pwm - self.neutral_pwm_us) / self.half_range_us, -1.0, 1.0)
 
     def pwm_from_normalised(self, command_norm: np.ndarray) -> np.ndarray:
         return self.neutral_pwm_us + np.clip(np.asarray(command_norm, dtype=np.float64), -1.0, 1.0) * self.half_range_us
 
 
 def raw_command(command_norm: np.ndarray) -> np.ndarray:
-    """Normalised [-1, 1] → DroneCAN ``uavcan.equipment.esc.RawCommand`` units (int, ±8191)."""
-    return np.rint(np.clip(np.asarray(command_norm, dtype=np.float64), -1.0, 1.0) * RAW_COMMAND_MAX).astype(np.int64)
+    """Normalised [-1, 1] → DroneCAN ``uavcan.equipment.esc.RawCommand`` units (int, ±8191).
+
+    A NaN command becomes 0 (neutral): an ESC must never be sent what a NaN casts to.
+    """
+    norm = np.nan_to_num(np.asarray(command_norm, dtype=np.float64), nan=0.0, posinf=1.0, neginf=-1.0)
+    return np.rint(np.clip(norm, -1.0, 1.0) * RAW_COMMAND_MAX).astype(np.int64)
 
 
 def normalised_from_raw(raw: np.ndarray) -> np.ndarray:

@@ -234,8 +234,8 @@ def vehicle_from_config(
     rs.reject_unknown()
 
     thrusters = tuple(_thruster_from_table(t, curves or {}) for t in top.tables("thrusters"))
-    _check_unique([t.name for t in thrusters], top, "thrusters", "name")
-    _check_unique([t.channel for t in thrusters], top, "thrusters", "channel")
+    _check_unique(thrusters, top, "name")
+    _check_unique(thrusters, top, "channel")
     top.reject_unknown()
 
     params = VehicleParams(
@@ -267,12 +267,16 @@ def _check_spd(matrix: np.ndarray, table: Table, key: str, *, semi: bool, what: 
         raise table.error(key, f"{what or 'matrix'} must be symmetric {kind}; smallest eigenvalue {eig.min():.6g}")
 
 
-def _check_unique(values: list, table: Table, key: str, field_name: str) -> None:
-    seen = set()
-    for value in values:
-        if value in seen:
-            raise table.error(key, f"duplicate thruster {field_name} {value!r}")
-        seen.add(value)
+def _check_unique(thrusters: tuple[ThrusterSpec, ...], table: Table, field_name: str) -> None:
+    first: dict[object, ThrusterSpec] = {}
+    for i, t in enumerate(thrusters):
+        value = getattr(t, field_name)
+        if value in first:
+            raise table.error(
+                f"thrusters[{i}].{field_name}",
+                f"duplicate {field_name}: thrusters {first[value].name!r} and {t.name!r} share the {field_name} {value!r}",
+            )
+        first[value] = t
 
 
 def _thruster_from_table(t: Table, curves: Mapping[str, ThrustCurve]) -> ThrusterSpec:
@@ -294,12 +298,13 @@ def _thruster_from_table(t: Table, curves: Mapping[str, ThrustCurve]) -> Thruste
     reverse_default = curve.max_reverse_n if curve is not None else None
     max_forward = t.number("max_forward_n", REQUIRED if forward_default is None else forward_default, min=0.0, min_exclusive=True)
     max_reverse = t.number("max_reverse_n", REQUIRED if reverse_default is None else reverse_default, min=0.0, min_exclusive=True)
-    if curve is not None and (max_forward > curve.max_forward_n * (1 + 1e-9) or max_reverse > curve.max_reverse_n * (1 + 1e-9)):
-        raise t.error(
-            "max_forward_n",
-            f"thruster {name!r}: limits {max_forward:g} / -{max_reverse:g} N exceed its curve "
-            f"{curve.name!r} ({curve.max_forward_n:.4g} / -{curve.max_reverse_n:.4g} N)",
-        )
+    if curve is not None:
+        for key, limit, available in (
+            ("max_forward_n", max_forward, curve.max_forward_n),
+            ("max_reverse_n", max_reverse, curve.max_reverse_n),
+        ):
+            if limit > available * (1 + 1e-9):
+                raise t.error(key, f"thruster {name!r}: {limit:g} N exceeds what its curve {curve.name!r} gives ({available:.4g} N)")
     spec = ThrusterSpec(
         name=name,
         position_body_m=position,
