@@ -1,7 +1,7 @@
 """Thrust allocation: the effectiveness matrix from geometry, and allocators chosen by name
 (``pseudo-inverse``, ``priority``)."""
 
-from autopilot.allocation.base import ALLOCATORS, Allocation, Allocator, build_allocator
+from autopilot.allocation.base import ALLOCATORS, Allocation, AllocationError, Allocator, build_allocator
 from autopilot.allocation.effectiveness import AXIS_TO_WRENCH, WRENCH, ThrusterLayout, effectiveness_matrix, reachable
 
 # importing the modules registers the allocators
@@ -12,6 +12,7 @@ __all__ = [
     "ALLOCATORS",
     "AXIS_TO_WRENCH",
     "Allocation",
+    "AllocationError",
     "Allocator",
     "ThrusterLayout",
     "WRENCH",

@@ -7,12 +7,14 @@ components: what the uncontrolled DOFs get too) and which thrusters hit a limit.
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
 import numpy as np
 
 from autopilot.allocation.effectiveness import WRENCH, ThrusterLayout
+from autopilot.errors import AuvbridgeError
 from autopilot.registry import Registry
 
 
@@ -27,6 +29,19 @@ class Allocation:
     @property
     def any_saturated(self) -> bool:
         return bool(self.saturated.any())
+
+
+class AllocationError(AuvbridgeError, ValueError):
+    """A wrench the allocator cannot take: wrong shape, NaN or infinite."""
+
+
+def checked_wrench(tau_body: np.ndarray) -> np.ndarray:
+    tau = np.asarray(tau_body, dtype=np.float64)
+    if tau.shape != (6,):
+        raise AllocationError(f"a body wrench has 6 components, got shape {tau.shape}")
+    if not math.isfinite(tau.sum()):
+        raise AllocationError(f"the body wrench must be finite, got {tau.tolist()}")
+    return tau
 
 
 class Allocator(ABC):
@@ -45,7 +60,8 @@ class Allocator(ABC):
 
     @abstractmethod
     def allocate(self, tau_body: np.ndarray) -> Allocation:
-        """Forces for the body wrench ``tau_body`` (6,); components outside ``dofs`` are ignored."""
+        """Forces for the body wrench ``tau_body`` (6,); components outside ``dofs`` are ignored.
+        Raises :class:`AllocationError` for a wrench that is not six finite numbers."""
 
 
 #: Allocator classes by the name used in configs; each takes (layout, axes, **options).

@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from autopilot.allocation import kernels
-from autopilot.allocation.base import Allocation, Allocator, register_allocator
+from autopilot.allocation.base import Allocation, Allocator, checked_wrench, register_allocator
 from autopilot.allocation.effectiveness import AXIS_TO_WRENCH, WRENCH, ThrusterLayout
 from autopilot.allocation.pseudo_inverse import weighted_pseudo_inverse
 from autopilot.errors import ConfigError
@@ -73,7 +73,7 @@ class PriorityAllocator(Allocator):
         return next(level for level, rows in enumerate(self.priority) if dof in rows)
 
     def allocate(self, tau_body: np.ndarray) -> Allocation:
-        tau = np.asarray(tau_body, dtype=np.float64)
+        tau = checked_wrench(tau_body)
         lo, hi = self.layout.f_min, self.layout.f_max
         x0, achieved, clipped = kernels.pinv_allocate(self.P, self.dofs, tau, self._B, lo, hi)
         if not clipped.any():

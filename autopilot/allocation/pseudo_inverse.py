@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from autopilot.allocation import kernels
-from autopilot.allocation.base import Allocation, Allocator, register_allocator
+from autopilot.allocation.base import Allocation, Allocator, checked_wrench, register_allocator
 from autopilot.allocation.effectiveness import ThrusterLayout
 from autopilot.errors import ConfigError
 
@@ -40,6 +40,6 @@ class PseudoInverseAllocator(Allocator):
 
     def allocate(self, tau_body: np.ndarray) -> Allocation:
         forces, achieved, saturated = kernels.pinv_allocate(
-            self.P, self.dofs, np.asarray(tau_body, dtype=np.float64), self._B, self.layout.f_min, self.layout.f_max
+            self.P, self.dofs, checked_wrench(tau_body), self._B, self.layout.f_min, self.layout.f_max
         )
         return Allocation(forces, achieved, saturated)

@@ -124,7 +124,9 @@ class ThrustCurve:
         return np.clip((pwm - self.neutral_pwm_us) / self.half_range_us, -1.0, 1.0)
 
     def pwm_from_normalised(self, command_norm: np.ndarray) -> np.ndarray:
-        return self.neutral_pwm_us + np.clip(np.asarray(command_norm, dtype=np.float64), -1.0, 1.0) * self.half_range_us
+        """[-1, 1] → PWM µs (NaN → neutral)."""
+        norm = np.nan_to_num(np.asarray(command_norm, dtype=np.float64), nan=0.0, posinf=1.0, neginf=-1.0)
+        return self.neutral_pwm_us + np.clip(norm, -1.0, 1.0) * self.half_range_us
 
 
 def raw_command(command_norm: np.ndarray) -> np.ndarray:
