@@ -33,6 +33,14 @@ A scenario file (``configs/scenarios/*.toml``)::
     allocator = "priority"             # or "pseudo-inverse"
     slew_rate_n_per_s = 400.0          # optional autopilot-side rate limit per thruster
 
+    [estimation]                       # optional; see autopilot.estimation.config
+    mode = "ekf"                       # or "truth": feed the laws the true state
+    seed = 0                           # the sensors' noise
+    fusion_delay_s = 0.3
+    [sensors.dvl]                      # optional: the plant's sensor models (default: the filter's set)
+    kind = "dvl"
+    dropouts = [[40.0, 50.0]]          # no bottom lock from 40 s to 50 s
+
     [metrics]
     transient_s = 30.0                 # "max error after the transient" starts here
     settling_fraction = 0.02
@@ -53,10 +61,12 @@ from autopilot.allocation.commands import CommandCodec
 from autopilot.config import Table
 from autopilot.control import AXES, LAWS, ControlLaw, MatchedDynamics, build_law
 from autopilot.errors import ConfigError, UnknownNameError
+from autopilot.estimation.config import EstimatorConfig, estimator_config_from_table
 from autopilot.model.vehicle import FIDELITIES, VehicleModel, VehicleParams
 from autopilot.reference import Reference, reference_from_config
 from drivers.configfiles import load_vehicle, read_toml, resolve
 from sitl.environment import ConstantCurrent, Current, GaussMarkovCurrent
+from sitl.sensors import SensorModel, default_model, sensor_model_from_table
 
 ANGLE_AXES = {"phi", "theta", "psi"}
 
@@ -77,6 +87,19 @@ class ActuatorSpec:
     mode: str = "ideal"
     allocator: str = "priority"
     slew_rate_n_per_s: float | None = None
+
+
+@dataclass(frozen=True)
+class EstimationSpec:
+    """``ekf``: the laws fly on the navigation filter's estimate from simulated sensors
+    (the default); ``truth``: they are fed the plant's true state (for comparison)."""
+
+    mode: str = "ekf"
+    filter: EstimatorConfig | None = None
+    sensors: tuple[SensorModel, ...] = ()
+    seed: int = 0
+    initial_error: bool = True  # start the filter off by a draw from its initial covariance
+    disturbance_psd: np.ndarray | None = None  # white acceleration noise on the plant (6,)
 
 
 @dataclass(frozen=True)
@@ -106,6 +129,7 @@ class Scenario:
     metrics: MetricsSpec
     current_table: Mapping[str, Any] | None = None
     actuators: ActuatorSpec = ActuatorSpec()
+    estimation: EstimationSpec = EstimationSpec()
 
     @property
     def steps(self) -> int:
@@ -152,6 +176,8 @@ def scenario_from_config(raw: Mapping[str, Any], *, source: str) -> Scenario:
         raise plant.error("initial_eta", "initial pitch must be within ±89 deg")
     nu0 = plant.vector("initial_nu", 6, [0.0] * 6, min=-1e3, max=1e3)
     nu0[3:6] = np.radians(nu0[3:6])
+    if plant.has("disturbance_accel_psd"):
+        plant.vector("disturbance_accel_psd", 6, min=0.0, broadcast=True)  # read again with the estimation
     current_table = None
     if plant.has("current"):
         if fidelity != "full":
@@ -204,6 +230,8 @@ def scenario_from_config(raw: Mapping[str, Any], *, source: str) -> Scenario:
     if actuators.mode == "thrusters":
         check_thruster_layout(vehicle, axes, source)
 
+    estimation = _estimation_from_tables(top, fidelity)
+
     met = top.table("metrics", required=False)
     floor = met.vector("settling_floor", n, [0.05 if a not in ANGLE_AXES else 1.0 for a in axes], min=0.0)
     floor = np.array([math.radians(f) if a in ANGLE_AXES else f for a, f in zip(axes, floor)])
@@ -230,6 +258,7 @@ def scenario_from_config(raw: Mapping[str, Any], *, source: str) -> Scenario:
         metrics=metrics,
         current_table=current_table,
         actuators=actuators,
+        estimation=estimation,
     )
     for law in laws:  # build each law once now, so that bad gains fail at load time
         scenario.law(law)
@@ -246,6 +275,31 @@ def check_thruster_layout(vehicle: VehicleParams, axes: tuple[str, ...], source:
         CommandCodec(layout)
     except ConfigError as exc:
         raise ConfigError(f"vehicle {vehicle.name!r}: {exc}", source=source, key="actuators.mode") from exc
+
+
+def _estimation_from_tables(top: Table, fidelity: str) -> EstimationSpec:
+    est = top.table("estimation", required=False)
+    mode = est.string("mode", "ekf", choices=("ekf", "truth"))
+    seed = est.integer("seed", 0, min=0)
+    initial_error = est.boolean("initial_error", True)
+    filter_raw = {k: v for k, v in est.raw.items() if k not in ("mode", "seed", "initial_error")}
+    for key in ("mode", "seed", "initial_error"):
+        est._used.add(key)
+    for key in filter_raw:
+        est._used.add(key)
+    est.reject_unknown()
+    config = estimator_config_from_table(Table(filter_raw, source=top.source, path="estimation"))
+    sensors_table = top.table("sensors", required=False)
+    if list(sensors_table.raw):
+        models = tuple(sensor_model_from_table(name, sensors_table.table(name)) for name in list(sensors_table.raw))
+    else:  # the filter's own sensors, with the default models
+        models = tuple(default_model(s.kind, s.name) for s in config.sensors)
+    sensors_table.reject_unknown()
+    disturbance = None
+    plant = top.table("plant")
+    if plant.has("disturbance_accel_psd"):
+        disturbance = plant.vector("disturbance_accel_psd", 6, min=0.0, broadcast=True)
+    return EstimationSpec(mode, config, models, seed, initial_error, disturbance)
 
 
 def _expand(axes: tuple[str, ...], values: np.ndarray) -> np.ndarray:

@@ -42,6 +42,8 @@ position_ned_m = [2.0, -1.0, 3.0]
 attitude_deg = [0.0, 0.0, 30.0]
 [metrics]
 transient_s = 25.0
+[estimation]
+mode = "truth"   # exact figures below; the estimate's own test is elsewhere
 """
     )
     out = tmp_path / "report"

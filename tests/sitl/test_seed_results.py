@@ -1,9 +1,14 @@
 """The seed's comparison, reproduced: both paths, both laws, checked in numbers.
 
+The seed's laws see the exact state (it has no estimator), so these runs are truth-fed;
+the same comparison on the navigation filter's estimate is in test_estimated_loop.py.
+
 The claims come from the seed's §4: computed torque tracks faster with smaller error than
 PD. Here: lower RMS error in x, y and z on both paths (asserted); psi is reported (see
 the closing note); PD's steady depth error is the weight over its stiffness.
 """
+
+import dataclasses
 
 import numpy as np
 import pytest
@@ -14,9 +19,13 @@ from sitl.runner import run_closed_loop
 from sitl.scenario import load_scenario
 
 
+def truth_fed(scenario):
+    return dataclasses.replace(scenario, estimation=dataclasses.replace(scenario.estimation, mode="truth"))
+
+
 @pytest.fixture(scope="module", params=["seed-path1", "seed-path2"])
 def runs(request):
-    scenario = load_scenario(request.param)
+    scenario = truth_fed(load_scenario(request.param))
     results = {law: run_closed_loop(scenario, law) for law in ("computed-torque", "pd")}
     rows = {(r.law, r.axis): r for res in results.values() for r in axis_metrics(res, scenario.metrics, scenario.control.axes)}
     return scenario, results, rows
@@ -55,7 +64,7 @@ def test_claims_are_computed_from_the_metrics(runs):
 
 
 def test_runs_are_deterministic():
-    scenario = load_scenario("seed-path2")
+    scenario = truth_fed(load_scenario("seed-path2"))
     a = run_closed_loop(scenario, "computed-torque")
     b = run_closed_loop(scenario, "computed-torque")
     np.testing.assert_array_equal(a.eta_ned, b.eta_ned)

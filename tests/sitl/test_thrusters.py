@@ -302,6 +302,7 @@ def _scenario(reference: dict, duration_s: float, allocator: str):
             "damping_ratio": 1.0,
         },
         "actuators": {"mode": "thrusters", "allocator": allocator, "slew_rate_n_per_s": 400.0},
+        "estimation": {"mode": "truth"},  # the bounds below are of the actuator chain alone
     }
     # the source sits in configs/scenarios so that the vehicle name resolves beside it
     return scenario_from_config(raw, source=str(PROJECT_CONFIGS / "scenarios" / "test.toml"))

@@ -1,0 +1,157 @@
+"""The navigation filter's configuration: sensors, noise, gates and timing, validated.
+
+Default sensor figures are typical of the sensors a BlueROV2-class vehicle carries; the same
+figures are the defaults of the plant's sensor models (``sitl.sensors``), so a default SITL
+run gives the filter what it expects. They are of the order the makers publish:
+
+- pressure: Blue Robotics Bar30 (MS5837-30BA), 0.2 mbar resolution (~2 mm of water); we
+  take σ = 20 Pa at 20 Hz;
+- AHRS: a MEMS attitude and heading unit, σ 0.3° in roll and pitch, 1.5° in heading
+  (magnetometer), gyro σ 0.2 °/s, at 50 Hz;
+- DVL: a Water Linked DVL A50 class log, σ 1 cm/s at 8 Hz with bottom lock;
+- USBL: Water Linked Underwater GPS class, ~1 % of slant range; σ 0.5 m horizontal,
+  0.3 m vertical at 1 Hz;
+- GPS: a consumer receiver at the surface, σ 2.5 m at 1 Hz.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+import numpy as np
+
+from autopilot.config import Table
+from autopilot.errors import ConfigError
+
+#: Which state entries each kind of sensor measures (x = [eta, nu]), and which are angles.
+KINDS: dict[str, tuple[tuple[int, ...], tuple[bool, ...]]] = {
+    "pressure": ((2,), (False,)),
+    "ahrs": ((3, 4, 5), (True, True, True)),
+    "gyro": ((9, 10, 11), (False, False, False)),
+    "dvl": ((6, 7, 8), (False, False, False)),
+    "usbl": ((0, 1, 2), (False, False, False)),
+    "gps": ((0, 1), (False, False)),
+    "imu": ((), ()),  # accepted and counted; the 12-state filter has no accelerometer model
+}
+
+
+@dataclass(frozen=True)
+class SensorDefaults:
+    sigma: tuple[float, ...]  # measurement noise std, in the sample's units (Pa for pressure)
+    rate_hz: float
+    latency_s: float
+    timeout_s: float
+    required: bool  # a stale required sensor makes the filter unhealthy
+
+
+DEFAULTS: dict[str, SensorDefaults] = {
+    "pressure": SensorDefaults((20.0,), 20.0, 0.02, 0.5, True),
+    "ahrs": SensorDefaults((math.radians(0.3), math.radians(0.3), math.radians(1.5)), 50.0, 0.01, 0.5, True),
+    "gyro": SensorDefaults((math.radians(0.2),) * 3, 50.0, 0.01, 0.5, True),
+    "dvl": SensorDefaults((0.01, 0.01, 0.01), 8.0, 0.05, 2.0, False),
+    "usbl": SensorDefaults((0.5, 0.5, 0.3), 1.0, 0.2, 5.0, False),
+    "gps": SensorDefaults((2.5, 2.5), 1.0, 0.1, 10.0, False),
+    "imu": SensorDefaults((0.05, 0.05, 0.05), 50.0, 0.01, 0.5, False),
+}
+
+
+@dataclass(frozen=True)
+class SensorSpec:
+    """One sensor as the filter sees it: its kind, noise, staleness timeout."""
+
+    name: str
+    kind: str
+    sigma: np.ndarray
+    timeout_s: float
+    required: bool
+
+    @property
+    def indices(self) -> tuple[int, ...]:
+        return KINDS[self.kind][0]
+
+    @property
+    def angles(self) -> tuple[bool, ...]:
+        return KINDS[self.kind][1]
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """The filter's settings (SI). ``accel_psd`` is the process noise: white acceleration on
+    nu with these power spectral densities ((m/s²)²/Hz, (rad/s²)²/Hz)."""
+
+    sensors: tuple[SensorSpec, ...]
+    accel_psd: np.ndarray
+    initial_sigma: np.ndarray
+    gate_probability: float = 0.9999
+    fusion_delay_s: float = 0.3
+    predict_step_s: float = 0.02
+    water_density_kg_m3: float = 1025.0
+    surface_pressure_pa: float = 101325.0
+    gps_max_depth_m: float = 0.5
+    position_sigma_degraded_m: float = 5.0
+    by_name: dict[str, SensorSpec] = field(default_factory=dict, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "by_name", {s.name: s for s in self.sensors})
+
+
+DEFAULT_ACCEL_PSD = (0.02, 0.02, 0.02, 0.01, 0.01, 0.01)
+DEFAULT_INITIAL_SIGMA = (1.0, 1.0, 0.5, 0.05, 0.05, 0.2, 0.1, 0.1, 0.1, 0.05, 0.05, 0.05)
+DEFAULT_SENSORS = ("pressure", "ahrs", "gyro", "dvl", "usbl")
+
+
+def default_sensor(kind: str, name: str | None = None) -> SensorSpec:
+    d = DEFAULTS[kind]
+    return SensorSpec(name or kind, kind, np.array(d.sigma), d.timeout_s, d.required)
+
+
+def estimator_config_from_table(raw: Mapping[str, Any] | Table | None, *, source: str | None = None) -> EstimatorConfig:
+    """Validate the ``[estimation]`` table of a scenario or deployment config.
+
+    ``[estimation.sensors.NAME]`` tables (``kind``, ``sigma`` in SI or ``sigma_deg`` for
+    the AHRS and gyro, ``timeout_s``, ``required``) replace the default set (pressure, AHRS,
+    gyro, DVL, USBL) when given.
+    """
+    t = raw if isinstance(raw, Table) else Table(raw or {}, source=source, path="estimation")
+    sensors = []
+    if t.has("sensors"):
+        table = t.table("sensors")
+        for name in list(table.raw):
+            s = table.table(name)
+            kind = s.string("kind", name if name in KINDS else None, choices=KINDS)
+            d = DEFAULTS[kind]
+            n = len(d.sigma)
+            angular = kind in ("ahrs", "gyro")  # configs give angles in degrees
+            key = "sigma_deg" if angular else "sigma"
+            default = np.degrees(d.sigma) if angular else np.array(d.sigma)
+            sigma = s.vector(key, n, list(default), min=0.0, broadcast=True)
+            if np.any(sigma <= 0):
+                raise s.error(key, "noise standard deviations must be > 0")
+            if angular:
+                sigma = np.radians(sigma)
+            sensors.append(
+                SensorSpec(name, kind, sigma, s.number("timeout_s", d.timeout_s, min=0.0, min_exclusive=True), s.boolean("required", d.required))
+            )
+            s.reject_unknown()
+    else:
+        sensors = [default_sensor(kind) for kind in DEFAULT_SENSORS]
+    config = EstimatorConfig(
+        sensors=tuple(sensors),
+        accel_psd=t.vector("accel_psd", 6, list(DEFAULT_ACCEL_PSD), min=0.0, broadcast=True),
+        initial_sigma=t.vector("initial_sigma", 12, list(DEFAULT_INITIAL_SIGMA), min=0.0, broadcast=True),
+        gate_probability=t.number("gate_probability", 0.9999, min=0.5, max=1.0 - 1e-12),
+        fusion_delay_s=t.number("fusion_delay_s", 0.3, min=0.0, max=10.0),
+        predict_step_s=t.number("predict_step_s", 0.02, min=1e-4, max=1.0),
+        water_density_kg_m3=t.number("water_density_kg_m3", 1025.0, min=900.0, max=1100.0),
+        surface_pressure_pa=t.number("surface_pressure_pa", 101325.0, min=5e4, max=1.5e5),
+        gps_max_depth_m=t.number("gps_max_depth_m", 0.5, min=0.0),
+        position_sigma_degraded_m=t.number("position_sigma_degraded_m", 5.0, min=0.0, min_exclusive=True),
+    )
+    if np.any(config.initial_sigma <= 0):
+        raise t.error("initial_sigma", "must be > 0 for every state")
+    t.reject_unknown()
+    if not any(s.kind == "pressure" for s in config.sensors) or not any(s.kind == "ahrs" for s in config.sensors):
+        raise ConfigError("the filter needs a pressure (depth) sensor and an AHRS", source=t.source, key="estimation.sensors")
+    return config

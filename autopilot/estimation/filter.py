@@ -1,0 +1,396 @@
+"""The navigation filter: an extended Kalman filter (filterpy) on the shared vehicle model.
+
+State x = [eta (NED pose), nu (body velocity)], 12 entries, covariance P (12 × 12).
+
+Prediction uses the vehicle model and the wrench last applied: the state by the same RK4
+step as the plant, the covariance by F P Fᵀ + Q with F the model's Jacobian and Q white
+acceleration noise on nu. Every measurement of this filter is linear in the state (depth,
+attitude, rates, DVL velocity, USBL and GPS position), so each update is filterpy's EKF
+update with a selection matrix H and a residual hook that wraps angles.
+
+Time. Samples carry the time they were measured and arrive late, each sensor by its own
+latency, so out of order across sensors. The filter runs on a *delayed horizon*
+(``fusion_delay_s`` behind the newest time it was advanced to, as ArduPilot's EKF does):
+samples wait in a queue and are fused in time order once the horizon passes them, with the
+inputs recorded for that interval; a sample older than the horizon when it arrives, or not
+newer than the last one of its sensor (a duplicate), is dropped and counted as ``late``.
+No prediction ever runs with dt <= 0. The estimate handed to the control law is the horizon
+state predicted forward to now through the recorded inputs (state and covariance; this
+output prediction is not fed back).
+
+Rejection. A sample is ``invalid`` (never fused) when it is NaN, infinite or out of its
+physical range, a DVL without bottom lock, or a GPS fix while the vehicle is below
+``gps_max_depth_m``; ``gated`` when its normalised innovation squared exceeds the chi-square
+bound for ``gate_probability`` (a NaN NIS fails the comparison and is gated too). A sensor
+silent for longer than its timeout is ``stale``. :meth:`health` sums this up for the loop.
+"""
+
+from __future__ import annotations
+
+import bisect
+import enum
+import heapq
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from filterpy.kalman import ExtendedKalmanFilter
+from scipy.stats import chi2
+
+from autopilot.errors import AuvbridgeError
+from autopilot.estimation import kernels
+from autopilot.estimation.config import EstimatorConfig, SensorSpec
+from autopilot.estimation.samples import (
+    AttitudeSample,
+    DvlSample,
+    GpsSample,
+    GyroSample,
+    ImuSample,
+    PressureSample,
+    Sample,
+    UsblSample,
+)
+from autopilot.model.constants import GRAVITY
+from autopilot.model.kinematics import ssa, ssa_array
+from autopilot.model.vehicle import VehicleModel
+from autopilot.model.integration import rk4_vehicle_step
+
+SAMPLE_KIND = {
+    PressureSample: "pressure",
+    AttitudeSample: "ahrs",
+    GyroSample: "gyro",
+    ImuSample: "imu",
+    DvlSample: "dvl",
+    UsblSample: "usbl",
+    GpsSample: "gps",
+}
+
+
+class EstimatorError(AuvbridgeError, ValueError):
+    """A call the filter cannot honour (time going backwards, a wrench that is not finite)."""
+
+
+class Health(enum.IntEnum):
+    """What the loop may do on this estimate: fly (OK), fly carefully (DEGRADED: an aiding
+    sensor is stale or the horizontal position uncertain), or stop (UNHEALTHY: depth or
+    attitude stale, or the state not finite)."""
+
+    OK = 0
+    DEGRADED = 1
+    UNHEALTHY = 2
+
+
+@dataclass
+class SensorCounters:
+    fused: int = 0
+    gated: int = 0
+    invalid: int = 0
+    late: int = 0
+    unused: int = 0
+    stale: bool = False
+    last_t: float = -math.inf  # newest measurement time accepted into the queue
+    nis: list[float] = field(default_factory=list)  # NIS of every sample that reached the gate
+
+    def as_dict(self) -> dict[str, object]:
+        return {"fused": self.fused, "gated": self.gated, "invalid": self.invalid, "late": self.late,
+                "unused": self.unused, "stale": self.stale}
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """The estimate at ``t`` (pose NED, velocity body, (6,) each) predicted from the filter's
+    horizon; ``horizon_t``, ``horizon_x`` (12,) and ``P`` (12 × 12) are the filter's own state
+    at its horizon, where its covariance holds (NEES is taken there)."""
+
+    t: float
+    eta_ned: np.ndarray
+    nu_body: np.ndarray
+    horizon_t: float
+    horizon_x: np.ndarray
+    P: np.ndarray
+    health: Health
+
+
+class _ModelEKF(ExtendedKalmanFilter):
+    """filterpy's EKF with the state prediction done by the vehicle model (RK4)."""
+
+    def __init__(self, packed: np.ndarray):
+        super().__init__(dim_x=12, dim_z=1)
+        self._packed = packed
+
+    def predict_x(self, u=0):
+        tau, dt = u
+        self.x = _rk4(self.x, tau, dt, self._packed)
+
+
+_NO_CURRENT = np.zeros(3)
+
+
+def _rk4(x: np.ndarray, tau: np.ndarray, dt: float, packed: np.ndarray) -> np.ndarray:
+    # the filter does not know the current: it is part of the process noise
+    return rk4_vehicle_step(x, tau, _NO_CURRENT, dt, packed)
+
+
+class NavigationFilter:
+    """EKF over x = [eta, nu] for one vehicle model; see the module docstring."""
+
+    def __init__(self, model: VehicleModel, config: EstimatorConfig, *, t0: float = 0.0, x0: np.ndarray | None = None):
+        self.model = model
+        self.config = config
+        self._packed = model.packed
+        self._ekf = _ModelEKF(self._packed)
+        self._ekf.x = np.zeros(12) if x0 is None else np.array(x0, dtype=np.float64)
+        self._ekf.P = np.diag(np.asarray(config.initial_sigma, dtype=np.float64) ** 2)
+        self._t = float(t0)  # the horizon: time of x and P
+        self._newest = float(t0)  # the newest time the filter was advanced to
+        self._queue: list[tuple[float, int, Sample, np.ndarray]] = []
+        self._seq = 0
+        self._inputs: list[tuple[float, np.ndarray]] = [(float(t0), np.zeros(6))]
+        self.counters: dict[str, SensorCounters] = {s.name: SensorCounters() for s in config.sensors}
+        self._last_seen: dict[str, float] = {s.name: float(t0) for s in config.sensors}
+        self._accel_psd = np.asarray(config.accel_psd, dtype=np.float64)
+        self._gates = {s.name: float(chi2.ppf(config.gate_probability, len(s.indices))) for s in config.sensors if s.indices}
+        self._H = {s.name: _selection(s.indices) for s in config.sensors}
+        self._index = {s.name: np.array(s.indices, dtype=np.intp) for s in config.sensors}
+        self._R = {s.name: np.diag(self._measurement_sigma(s) ** 2) for s in config.sensors}
+        self.unknown_sensor_samples = 0
+
+    # ----------------------------------------------------------------------------------
+    # inputs
+
+    @property
+    def t(self) -> float:
+        """Time of the filter's horizon state (s)."""
+        return self._t
+
+    @property
+    def x(self) -> np.ndarray:
+        return self._ekf.x.copy()
+
+    @property
+    def P(self) -> np.ndarray:
+        return self._ekf.P.copy()
+
+    def set_input(self, t: float, tau_body: np.ndarray) -> None:
+        """The body wrench applied from time ``t`` on (the prediction's input)."""
+        tau = np.asarray(tau_body, dtype=np.float64)
+        if tau.shape != (6,) or not math.isfinite(tau.sum()):
+            raise EstimatorError(f"the applied wrench must be 6 finite numbers, got {tau_body!r}")
+        if t < self._inputs[-1][0]:
+            raise EstimatorError(f"inputs must come in time order: {t} after {self._inputs[-1][0]}")
+        if t == self._inputs[-1][0]:
+            self._inputs[-1] = (t, tau)
+        else:
+            self._inputs.append((t, tau))
+
+    def push(self, sample: Sample) -> str:
+        """Queue a sample for fusion; returns ``"queued"`` or why it was refused."""
+        kind = SAMPLE_KIND.get(type(sample))
+        spec = self.config.by_name.get(getattr(sample, "sensor", None))
+        if kind is None or spec is None or spec.kind != kind:
+            self.unknown_sensor_samples += 1
+            return "unknown sensor"
+        counters = self.counters[spec.name]
+        t = sample.t
+        if not (isinstance(t, (int, float)) and math.isfinite(t)):
+            counters.invalid += 1
+            return "invalid"
+        if t < self._t or t <= counters.last_t:
+            counters.late += 1
+            return "late"
+        if kind == "imu":
+            counters.unused += 1
+            counters.last_t = t
+            self._last_seen[spec.name] = max(self._last_seen[spec.name], t)
+            return "unused"
+        z = self._measurement(sample, spec)
+        if z is None:
+            counters.invalid += 1
+            return "invalid"
+        counters.last_t = t
+        heapq.heappush(self._queue, (t, self._seq, sample, z))
+        self._seq += 1
+        return "queued"
+
+    # ----------------------------------------------------------------------------------
+    # time
+
+    def advance(self, t_now: float) -> Estimate:
+        """Fuse what the horizon (t_now - fusion delay) has passed; the estimate at ``t_now``."""
+        if not math.isfinite(t_now) or t_now < self._newest:
+            raise EstimatorError(f"time must not go backwards: advance({t_now}) after {self._newest}")
+        self._newest = t_now
+        horizon = max(self._t, t_now - self.config.fusion_delay_s)
+        while self._queue and self._queue[0][0] <= horizon:
+            t_s, _, sample, z = heapq.heappop(self._queue)
+            self._predict_to(t_s)
+            self._fuse(sample, z)
+        self._predict_to(horizon)
+        self._prune_inputs()
+        for spec in self.config.sensors:
+            self.counters[spec.name].stale = t_now - self._last_seen[spec.name] > spec.timeout_s
+        x = self._output_prediction(t_now)
+        P = self._ekf.P.copy()
+        return Estimate(t_now, x[0:6], x[6:12], self._t, self._ekf.x.copy(), P, self.health(x, P))
+
+    def _segments(self, t0: float, t1: float) -> list[tuple[float, float, np.ndarray]]:
+        """(start, end, tau) pieces of [t0, t1] with the recorded inputs."""
+        inputs = self._inputs
+        # the input in force at t0 is the last one that starts at or before it
+        i = max(0, bisect.bisect_right(inputs, t0, key=lambda item: item[0]) - 1)
+        out = []
+        while i < len(inputs):
+            t_i, tau = inputs[i]
+            if t_i >= t1:
+                break
+            t_next = inputs[i + 1][0] if i + 1 < len(inputs) else math.inf
+            start, end = max(t0, t_i), min(t1, t_next)
+            if end > start:
+                out.append((start, end, tau))
+            i += 1
+        return out
+
+    def _predict_to(self, t: float) -> None:
+        if t <= self._t:
+            return
+        ekf = self._ekf
+        step = self.config.predict_step_s
+        for start, end, tau in self._segments(self._t, t):
+            now = start
+            while end - now > 1e-12:
+                dt = min(step, end - now)
+                ekf.F = kernels.transition(ekf.x, tau, dt, self._packed)
+                ekf.Q = kernels.process_noise(ekf.x, self._accel_psd, dt)
+                ekf.predict(u=(tau, dt))
+                now += dt
+        ekf.P = 0.5 * (ekf.P + ekf.P.T)
+        self._t = t
+
+    def _output_prediction(self, t: float) -> np.ndarray:
+        segments = list(self._segments(self._t, t))
+        if not segments:
+            return self._ekf.x.copy()
+        starts = np.array([s[0] for s in segments])
+        ends = np.array([s[1] for s in segments])
+        taus = np.array([s[2] for s in segments])
+        return kernels.predict_state(self._ekf.x, starts, ends, taus, self.config.predict_step_s, self._packed)
+
+    def _prune_inputs(self) -> None:
+        inputs = self._inputs
+        keep = 0
+        while keep + 1 < len(inputs) and inputs[keep + 1][0] <= self._t:
+            keep += 1
+        if keep:
+            del inputs[:keep]
+
+    # ----------------------------------------------------------------------------------
+    # measurements
+
+    def _measurement_sigma(self, spec: SensorSpec) -> np.ndarray:
+        if spec.kind == "pressure":  # the sample is Pa, the measurement is depth (m)
+            return spec.sigma / (self.config.water_density_kg_m3 * GRAVITY)
+        return spec.sigma
+
+    def depth_from_pressure(self, pressure_pa: float) -> float:
+        """Hydrostatic depth (m): (p - p_surface) / (rho g)."""
+        return (pressure_pa - self.config.surface_pressure_pa) / (self.config.water_density_kg_m3 * GRAVITY)
+
+    def _measurement(self, sample: Sample, spec: SensorSpec) -> np.ndarray | None:
+        """The measurement vector of a sample, or None if it is not fit to fuse."""
+        kind = spec.kind
+        if kind == "pressure":
+            p = float(sample.pressure_pa)
+            if not (0.0 < p < 1.2e8):  # vacuum to beyond the deepest ocean; NaN fails too
+                return None
+            return np.array([self.depth_from_pressure(p)])
+        if kind == "ahrs":
+            z = np.asarray(sample.rpy_rad, dtype=np.float64)
+            if z.shape != (3,) or not (abs(z[0]) <= math.pi and abs(z[1]) <= math.pi / 2 and abs(z[2]) <= 4 * math.pi):
+                return None
+            return ssa_array(z)
+        if kind == "gyro":
+            z = np.asarray(sample.rates_body, dtype=np.float64)
+            return z if z.shape == (3,) and np.all(np.abs(z) <= 35.0) else None
+        if kind == "dvl":
+            z = np.asarray(sample.velocity_body, dtype=np.float64)
+            ok = bool(sample.valid) and z.shape == (3,) and np.all(np.abs(z) <= 20.0)
+            return z if ok else None
+        if kind == "usbl":
+            z = np.asarray(sample.position_ned, dtype=np.float64)
+            ok = z.shape == (3,) and np.all(np.abs(z) <= 1e6) and -10.0 <= z[2] <= 11000.0
+            return z if ok else None
+        if kind == "gps":
+            z = np.asarray(sample.north_east, dtype=np.float64)
+            return z if z.shape == (2,) and np.all(np.abs(z) <= 1e7) else None
+        return None
+
+    def _fuse(self, sample: Sample, z: np.ndarray) -> None:
+        spec = self.config.by_name[sample.sensor]
+        counters = self.counters[spec.name]
+        self._last_seen[spec.name] = max(self._last_seen[spec.name], sample.t)
+        ekf = self._ekf
+        if spec.kind == "gps" and not (ekf.x[2] <= self.config.gps_max_depth_m):
+            counters.invalid += 1  # no GPS fix below the surface
+            return
+        idx = self._index[spec.name]
+        H, R = self._H[spec.name], self._R[spec.name]
+        y = z - ekf.x[idx]
+        for k, angle in enumerate(spec.angles):
+            if angle:
+                y[k] = ssa(y[k])
+        S = ekf.P[idx[:, None], idx] + R
+        try:
+            nis = float(y @ np.linalg.solve(S, y))
+        except np.linalg.LinAlgError:
+            nis = math.nan
+        counters.nis.append(nis)
+        if not (nis <= self._gates[spec.name]):  # NaN fails this comparison and is gated
+            counters.gated += 1
+            return
+        angles = spec.angles
+        ekf.update(z, HJacobian=lambda x, H=H: H, Hx=lambda x, H=H: H @ x, R=R, residual=_residual(angles))
+        ekf.P = 0.5 * (ekf.P + ekf.P.T)
+        for i in (3, 5):  # keep roll and heading in (-pi, pi]
+            if not -math.pi < ekf.x[i] <= math.pi:
+                ekf.x[i] = ssa(ekf.x[i])
+        counters.fused += 1
+
+    # ----------------------------------------------------------------------------------
+    # health
+
+    def health(self, x: np.ndarray | None = None, P: np.ndarray | None = None) -> Health:
+        x = self._ekf.x if x is None else x
+        P = self._ekf.P if P is None else P
+        if not (math.isfinite(x.sum()) and math.isfinite(P.sum())):
+            return Health.UNHEALTHY
+        if any(self.counters[s.name].stale for s in self.config.sensors if s.required):
+            return Health.UNHEALTHY
+        horizontal_sigma = math.sqrt(max(P[0, 0], P[1, 1]))
+        if any(self.counters[s.name].stale for s in self.config.sensors) or horizontal_sigma > self.config.position_sigma_degraded_m:
+            return Health.DEGRADED
+        return Health.OK
+
+    def report(self) -> dict[str, dict[str, object]]:
+        """Counters per sensor (fused, gated, invalid, late, unused, stale)."""
+        return {name: c.as_dict() for name, c in self.counters.items()}
+
+
+def _selection(indices: tuple[int, ...]) -> np.ndarray:
+    H = np.zeros((len(indices), 12))
+    for row, col in enumerate(indices):
+        H[row, col] = 1.0
+    return H
+
+
+def _residual(angles: tuple[bool, ...]):
+    if not any(angles):
+        return np.subtract
+    mask = np.array(angles)
+
+    def residual(z, hx):
+        y = np.subtract(z, hx)
+        y[mask] = ssa_array(y[mask])
+        return y
+
+    return residual
+
