@@ -115,4 +115,51 @@ def allocation() -> list[Measurement]:
     ]
 
 
-STAGES = [plant_step, law_evaluation, compare_wall, allocation]
+def estimation() -> list[Measurement]:
+    """Issue 4 goal: one predict plus one update <= 25 µs median per sensor sample (the issue
+    quotes ~19 µs for filterpy's plain 12-state KalmanFilter; measured here in the same run)."""
+    from filterpy.kalman import KalmanFilter
+
+    from autopilot.estimation import (
+        AttitudeSample,
+        DvlSample,
+        GyroSample,
+        NavigationFilter,
+        PressureSample,
+        UsblSample,
+        estimator_config_from_table,
+    )
+
+    model = VehicleModel(load_vehicle("bluerov2-heavy"), "full")
+    config = estimator_config_from_table({})
+    rng = np.random.default_rng(4)
+    make = {
+        "pressure": lambda t: PressureSample(t, 101325.0 + 1025.0 * 9.80665 * 2.0 + rng.normal(0, 20.0)),
+        "ahrs": lambda t: AttitudeSample(t, rng.normal(0, 0.005, 3)),
+        "gyro": lambda t: GyroSample(t, rng.normal(0, 0.003, 3)),
+        "dvl": lambda t: DvlSample(t, rng.normal(0, 0.01, 3)),
+        "usbl": lambda t: UsblSample(t, np.array([0.0, 0.0, 2.0]) + rng.normal(0, 0.4, 3)),
+    }
+    rows = []
+    for kind, sample_at in make.items():
+        nav = NavigationFilter(model, config, x0=np.r_[0.0, 0.0, 2.0, np.zeros(9)])
+        nav.set_input(0.0, np.array([5.0, 0.0, 1.0, 0.0, 0.0, 0.2]))
+        clock = iter(range(1, 10**9))
+        rows.append(
+            measure(
+                f"EKF predict 10 ms + update, {kind}",
+                lambda: nav.process(sample_at(next(clock) * 0.01)),
+                calls=5000,
+                goal_us=25.0,
+            )
+        )
+    kf = KalmanFilter(dim_x=12, dim_z=3)
+    kf.F = np.eye(12) + 0.01 * np.eye(12, k=6)
+    kf.H = np.eye(3, 12, k=6)
+    kf.Q *= 1e-4
+    z = np.zeros(3)
+    rows.append(measure("filterpy KalmanFilter 12 states, predict+update (ref)", lambda: (kf.predict(), kf.update(z)), calls=5000))
+    return rows
+
+
+STAGES = [plant_step, law_evaluation, compare_wall, allocation, estimation]

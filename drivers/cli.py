@@ -22,6 +22,7 @@ examples:
   auvbridge compare seed-path1                 both laws on the seed's path 1, report in out/
   auvbridge compare configs/scenarios/seed-path2.toml --out /tmp/path2
   auvbridge compare bluerov2-heavy-path1 --actuators ideal   the same path without thruster limits
+  auvbridge compare seed-path1 --estimation truth           the laws fed the true state
   auvbridge list                               the vehicles and scenarios shipped in configs/
   auvbridge show-vehicle bluerov2-heavy        a vehicle's validated parameters
 
@@ -54,7 +55,7 @@ class _Progress:
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
-    from sitl.metrics import actuator_metrics
+    from sitl.metrics import actuator_metrics, estimation_metrics
     from sitl.report import all_rows, seed_claims, summary_lines, write_report
     from sitl.runner import run_closed_loop
     from sitl.scenario import load_scenario
@@ -68,6 +69,10 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         if args.actuators == "thrusters":
             check_thruster_layout(scenario.vehicle, scenario.control.axes, "--actuators")
         scenario = replace(scenario, actuators=replace(scenario.actuators, mode=args.actuators))
+    if args.estimation and args.estimation != scenario.estimation.mode:
+        from dataclasses import replace
+
+        scenario = replace(scenario, estimation=replace(scenario.estimation, mode=args.estimation))
     laws = args.laws or list(scenario.control.laws)
     for law in laws:
         if law not in scenario.control.laws:
@@ -76,7 +81,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     out_dir = Path(args.out) if args.out else Path("out") / f"{scenario.name}-{datetime.now(timezone.utc):%Y%m%dT%H%M%SZ}"
     print(
         f"compare: {scenario.name} ({scenario.duration_s:g} s, step {scenario.step_s:g} s, laws {', '.join(laws)}, "
-        f"{scenario.actuators.mode} actuators)"
+        f"{scenario.actuators.mode} actuators, {'true state' if scenario.estimation.mode == 'truth' else 'EKF estimate'})"
     )
     progress = _Progress()
     started = time.perf_counter()
@@ -85,6 +90,13 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     files = write_report(scenario, results, out_dir)
     rows = all_rows(scenario, results)
     print("\n".join(summary_lines(rows)))
+    for result in results:
+        est = estimation_metrics(result)
+        if est is not None:
+            print(
+                f"  {est.law}: estimate RMS error x {est.rms[0]:.3g} m, y {est.rms[1]:.3g} m, z {est.rms[2]:.3g} m, "
+                f"psi {est.rms[5]:.3g} deg; mean NEES {est.mean_nees:.3g} (12 if consistent)"
+            )
     for result in results:
         act = actuator_metrics(result)
         if act is not None:
@@ -163,6 +175,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--actuators",
         choices=("ideal", "thrusters"),
         help="fly with ideal actuators or through the vehicle's thrusters (default: the scenario's)",
+    )
+    compare.add_argument(
+        "--estimation",
+        choices=("ekf", "truth"),
+        help="fly on the EKF's estimate from simulated sensors, or on the true state (default: the scenario's, ekf)",
     )
     compare.set_defaults(func=_cmd_compare)
 

@@ -135,3 +135,41 @@ def actuator_metrics(result: RunResult) -> ActuatorMetrics | None:
         peak_thrust_n=float(np.abs(rec.thrust_n).max()),
         mean_abs_thrust_n=float(np.abs(rec.thrust_n).mean()),
     )
+
+
+STATE_NAMES = ("x", "y", "z", "phi", "theta", "psi", "u", "v", "w", "p", "q", "r")
+STATE_UNITS = ("m", "m", "m", "deg", "deg", "deg", "m/s", "m/s", "m/s", "deg/s", "deg/s", "deg/s")
+
+
+@dataclass(frozen=True)
+class EstimationMetrics:
+    """RMS error of the estimate the law flew on, per state (reported in STATE_UNITS), after
+    ``skip_s``; the mean NEES at the horizon (12 for a consistent filter) and per sensor the
+    mean NIS (its dimension for a consistent filter) and counters."""
+
+    law: str
+    rms: tuple[float, ...]
+    mean_nees: float
+    nis: dict[str, float]
+    counters: dict[str, dict[str, object]]
+    unhealthy_share: float
+
+
+def estimation_metrics(result: RunResult, skip_s: float = 2.0) -> EstimationMetrics | None:
+    rec = result.estimation
+    if rec is None:
+        return None
+    keep = result.t >= min(skip_s, result.t[-1])
+    error = np.concatenate((rec.eta_ned - result.eta_ned, rec.nu_body - result.nu_body), axis=1)[keep]
+    error[:, 3:6] = ssa_array(error[:, 3:6])
+    rms = np.sqrt(np.mean(error * error, axis=0))
+    rms[3:] = np.degrees(rms[3:])  # angles and rates in degrees; velocities stay m/s
+    rms[6:9] = np.radians(rms[6:9])
+    return EstimationMetrics(
+        law=result.law,
+        rms=tuple(float(v) for v in rms),
+        mean_nees=float(np.nanmean(rec.nees[keep])),
+        nis={name: float(np.mean(v)) if len(v) else math.nan for name, v in rec.nis.items()},
+        counters=rec.counters,
+        unhealthy_share=float(np.mean(rec.health[keep] >= 2)),
+    )

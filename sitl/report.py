@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import csv
 import math
+
+import numpy as np
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -16,7 +18,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from autopilot.control import AXES
-from sitl.metrics import ActuatorMetrics, AxisMetrics, actuator_metrics, axis_metrics
+from autopilot.model.kinematics import ssa_array
+from sitl.metrics import STATE_NAMES, STATE_UNITS, ActuatorMetrics, AxisMetrics, EstimationMetrics, actuator_metrics, axis_metrics, estimation_metrics
 from sitl.runner import RunResult
 from sitl.scenario import Scenario
 
@@ -86,6 +89,8 @@ def write_report(scenario: Scenario, results: list[RunResult], out_dir: Path) ->
     files["plot_tau"] = _wrench_plot(scenario, results, out_dir / "wrench.png")
     if any(r.thrusters is not None for r in results):
         files["plot_thrusters"] = _thruster_plot(scenario, results, out_dir / "thrusters.png")
+    if any(r.estimation is not None for r in results):
+        files["plot_estimation"] = _estimation_plot(scenario, results, out_dir / "estimation_error.png")
     files["metrics_csv"] = _write_csv(rows, out_dir / "metrics.csv")
     files["metrics_md"] = _write_markdown(scenario, results, rows, out_dir / "report.md")
     return files
@@ -175,6 +180,50 @@ def _thruster_plot(scenario: Scenario, results: list[RunResult], path: Path) -> 
     return path
 
 
+def _estimation_plot(scenario: Scenario, results: list[RunResult], path: Path) -> Path:
+    shown = [0, 1, 2, 5]  # x, y, z, psi
+    fig = _figure(8.0, 2.0 * len(shown))
+    axes = fig.subplots(len(shown), 1, sharex=True, squeeze=False)[:, 0]
+    for ax, i in zip(axes, shown):
+        scale = math.degrees(1.0) if i >= 3 else 1.0
+        for result in results:
+            rec = result.estimation
+            if rec is None:
+                continue
+            color, style = LAW_STYLE.get(result.law, (None, "-"))
+            error = rec.eta_ned[:, i] - result.eta_ned[:, i]
+            if i >= 3:
+                error = ssa_array(error)
+            ax.plot(result.t, error * scale, color=color, ls=style, lw=0.8, label=f"{result.law} error")
+            sigma = 2.0 * np.sqrt(rec.P_diag[:, i]) * scale
+            ax.fill_between(result.t, -sigma, sigma, color=color, alpha=0.12, lw=0, label=f"{result.law} ±2σ (horizon)")
+        ax.set_ylabel(f"{STATE_NAMES[i]} [{STATE_UNITS[i]}]")
+        ax.grid(True, alpha=0.3)
+    axes[0].set_title(f"{scenario.name}: estimate minus truth")
+    axes[0].legend(loc="upper right", fontsize=7, ncol=2)
+    axes[-1].set_xlabel("time [s]")
+    fig.savefig(path)
+    return path
+
+
+def estimation_markdown(rows: list[EstimationMetrics]) -> str:
+    head = ["law"] + [f"{n} [{u}]" for n, u in zip(STATE_NAMES, STATE_UNITS)] + ["mean NEES (12)", "unhealthy"]
+    lines = ["RMS estimation error per state (after the first 2 s):", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        lines.append("| " + " | ".join([r.law] + [f"{v:.3g}" for v in r.rms] + [f"{r.mean_nees:.3g}", f"{r.unhealthy_share:.1%}"]) + " |")
+    if rows:
+        sensors = list(rows[0].counters)
+        lines += ["", "Per sensor (first law): mean NIS (its dimension if consistent) and counters:", ""]
+        lines.append("| sensor | mean NIS | fused | gated | invalid | late | stale at end |")
+        lines.append("|---|---|---|---|---|---|---|")
+        for name in sensors:
+            c = rows[0].counters[name]
+            lines.append(
+                f"| {name} | {rows[0].nis.get(name, math.nan):.3g} | {c['fused']} | {c['gated']} | {c['invalid']} | {c['late']} | {c['stale']} |"
+            )
+    return "\n".join(lines)
+
+
 ACTUATOR_COLUMNS = [
     ("law", "law", "{}"),
     ("saturation_share", "time with a thruster at a limit", "{:.1%}"),
@@ -231,7 +280,12 @@ def _write_markdown(scenario: Scenario, results: list[RunResult], rows: list[Axi
             else f"through the vehicle's {len(scenario.vehicle.thrusters)} thrusters (allocator `{scenario.actuators.allocator}`, "
             f"slew limit {scenario.actuators.slew_rate_n_per_s or 'none'} N/s, thrust curve, lag, saturation)"
         )
-        + "; the laws see the true state",
+        + (
+            "; the laws see the true state"
+            if scenario.estimation.mode == "truth"
+            else f"; the laws fly on the EKF's estimate from simulated sensors ({', '.join(m.name for m in scenario.estimation.sensors)}; "
+            f"seed {scenario.estimation.seed})"
+        ),
         f"- controlled axes: {', '.join(scenario.control.axes)}; metrics: transient {scenario.metrics.transient_s:g} s, "
         f"settling band max({scenario.metrics.settling_fraction:g} x peak error, floor)",
         "",
@@ -246,6 +300,9 @@ def _write_markdown(scenario: Scenario, results: list[RunResult], rows: list[Axi
     actuator_rows = [a for a in (actuator_metrics(r) for r in results) if a is not None]
     if actuator_rows:
         out += ["", "## Thrusters", "", actuator_markdown(actuator_rows)]
+    estimation_rows = [e for e in (estimation_metrics(r) for r in results) if e is not None]
+    if estimation_rows:
+        out += ["", "## Estimation", "", estimation_markdown(estimation_rows)]
     claims = seed_claims(rows)
     if claims:
         out += ["", "## The seed's claims, in numbers", ""]
@@ -257,6 +314,8 @@ def _write_markdown(scenario: Scenario, results: list[RunResult], rows: list[Axi
     out += ["- ![top view](trajectory_xy.png)", "- ![wrench](wrench.png)"]
     if actuator_rows:
         out.append("- ![thrusters](thrusters.png)")
+    if estimation_rows:
+        out.append("- ![estimation error](estimation_error.png)")
     out.append("")
     path.write_text("\n".join(out))
     return path

@@ -212,6 +212,20 @@ class NavigationFilter:
         self._seq += 1
         return "queued"
 
+    def process(self, sample: Sample) -> str:
+        """Predict to the sample's time and fuse it now, without the fusion delay (replay of a
+        time-ordered log, benchmarks). Returns what :meth:`push` returns, or "fused"/"gated"."""
+        verdict = self.push(sample)
+        if verdict != "queued":
+            return verdict
+        t_s, _, queued, z = heapq.heappop(self._queue)
+        self._predict_to(t_s)
+        counters = self.counters[queued.sensor]
+        before = counters.fused
+        self._fuse(queued, z)
+        self._newest = max(self._newest, t_s)
+        return "fused" if counters.fused > before else "gated"
+
     # ----------------------------------------------------------------------------------
     # time
 
