@@ -91,6 +91,7 @@ class EstimatorConfig:
     surface_pressure_pa: float = 101325.0
     gps_max_depth_m: float = 0.5
     position_sigma_degraded_m: float = 5.0
+    backend: str = "compiled"
     by_name: dict[str, SensorSpec] = field(default_factory=dict, compare=False)
 
     def __post_init__(self) -> None:
@@ -148,6 +149,7 @@ def estimator_config_from_table(raw: Mapping[str, Any] | Table | None, *, source
         surface_pressure_pa=t.number("surface_pressure_pa", 101325.0, min=5e4, max=1.5e5),
         gps_max_depth_m=t.number("gps_max_depth_m", 0.5, min=0.0),
         position_sigma_degraded_m=t.number("position_sigma_degraded_m", 5.0, min=0.0, min_exclusive=True),
+        backend=t.string("backend", "compiled", choices=("compiled", "filterpy")),
     )
     if np.any(config.initial_sigma <= 0):
         raise t.error("initial_sigma", "must be > 0 for every state")

@@ -5,8 +5,14 @@ State x = [eta (NED pose), nu (body velocity)], 12 entries, covariance P (12 × 
 Prediction uses the vehicle model and the wrench last applied: the state by the same RK4
 step as the plant, the covariance by F P Fᵀ + Q with F the model's Jacobian and Q white
 acceleration noise on nu. Every measurement of this filter is linear in the state (depth,
-attitude, rates, DVL velocity, USBL and GPS position), so each update is filterpy's EKF
-update with a selection matrix H and a residual hook that wraps angles.
+attitude, rates, DVL velocity, USBL and GPS position), so each update is an EKF update with
+a selection matrix H and angle-wrapped residuals, in the Joseph form.
+
+Two backends compute those equations (``config.backend``). ``filterpy``: filterpy's
+``ExtendedKalmanFilter`` (its ``predict`` with our ``predict_x`` and F, Q; its ``update``
+with H, ``Hx`` and a residual hook), the reference. ``compiled`` (the default in the loop):
+the same equations in two numba kernels, since filterpy's numpy code costs ~70 µs for one
+12-state predict and update on this machine. Tests hold the two to round-off.
 
 Time. Samples carry the time they were measured and arrive late, each sensor by its own
 latency, so out of order across sensors. The filter runs on a *delayed horizon*
@@ -139,6 +145,7 @@ class NavigationFilter:
         self.config = config
         self._packed = model.packed
         self._ekf = _ModelEKF(self._packed)
+        self._compiled = config.backend == "compiled"
         self._ekf.x = np.zeros(12) if x0 is None else np.array(x0, dtype=np.float64)
         self._ekf.P = np.diag(np.asarray(config.initial_sigma, dtype=np.float64) ** 2)
         self._t = float(t0)  # the horizon: time of x and P
@@ -152,6 +159,7 @@ class NavigationFilter:
         self._gates = {s.name: float(chi2.ppf(config.gate_probability, len(s.indices))) for s in config.sensors if s.indices}
         self._H = {s.name: _selection(s.indices) for s in config.sensors}
         self._index = {s.name: np.array(s.indices, dtype=np.intp) for s in config.sensors}
+        self._angle_mask = {s.name: np.array(s.angles, dtype=np.bool_) for s in config.sensors}
         self._R = {s.name: np.diag(self._measurement_sigma(s) ** 2) for s in config.sensors}
         self.unknown_sensor_samples = 0
 
@@ -273,11 +281,14 @@ class NavigationFilter:
             now = start
             while end - now > 1e-12:
                 dt = min(step, end - now)
-                ekf.F = kernels.transition(ekf.x, tau, dt, self._packed)
-                ekf.Q = kernels.process_noise(ekf.x, self._accel_psd, dt)
-                ekf.predict(u=(tau, dt))
+                if self._compiled:
+                    ekf.x, ekf.P = kernels.predict(ekf.x, ekf.P, tau, dt, self._accel_psd, self._packed)
+                else:
+                    ekf.F = kernels.transition(ekf.x, tau, dt, self._packed)
+                    ekf.Q = kernels.process_noise(ekf.x, self._accel_psd, dt)
+                    ekf.predict(u=(tau, dt))
+                    ekf.P = 0.5 * (ekf.P + ekf.P.T)
                 now += dt
-        ekf.P = 0.5 * (ekf.P + ekf.P.T)
         self._t = t
 
     def _output_prediction(self, t: float) -> np.ndarray:
@@ -321,13 +332,13 @@ class NavigationFilter:
             z = np.asarray(sample.rpy_rad, dtype=np.float64)
             if z.shape != (3,) or not (abs(z[0]) <= math.pi and abs(z[1]) <= math.pi / 2 and abs(z[2]) <= 4 * math.pi):
                 return None
-            return ssa_array(z)
+            return z  # the update wraps the angle residuals
         if kind == "gyro":
             z = np.asarray(sample.rates_body, dtype=np.float64)
-            return z if z.shape == (3,) and np.all(np.abs(z) <= 35.0) else None
+            return z if z.shape == (3,) and abs(z).max() <= 35.0 else None  # NaN fails too
         if kind == "dvl":
             z = np.asarray(sample.velocity_body, dtype=np.float64)
-            ok = bool(sample.valid) and z.shape == (3,) and np.all(np.abs(z) <= 20.0)
+            ok = bool(sample.valid) and z.shape == (3,) and abs(z).max() <= 20.0
             return z if ok else None
         if kind == "usbl":
             z = np.asarray(sample.position_ned, dtype=np.float64)
@@ -348,6 +359,17 @@ class NavigationFilter:
             return
         idx = self._index[spec.name]
         H, R = self._H[spec.name], self._R[spec.name]
+        if self._compiled:
+            ekf.x, ekf.P, nis, accepted = kernels.gated_update(
+                ekf.x, ekf.P, z, idx, R, self._angle_mask[spec.name], self._gates[spec.name]
+            )
+            counters.nis.append(nis)
+            if not accepted:
+                counters.gated += 1
+                return
+            self._wrap_angles()
+            counters.fused += 1
+            return
         y = z - ekf.x[idx]
         for k, angle in enumerate(spec.angles):
             if angle:
@@ -364,10 +386,14 @@ class NavigationFilter:
         angles = spec.angles
         ekf.update(z, HJacobian=lambda x, H=H: H, Hx=lambda x, H=H: H @ x, R=R, residual=_residual(angles))
         ekf.P = 0.5 * (ekf.P + ekf.P.T)
-        for i in (3, 5):  # keep roll and heading in (-pi, pi]
-            if not -math.pi < ekf.x[i] <= math.pi:
-                ekf.x[i] = ssa(ekf.x[i])
+        self._wrap_angles()
         counters.fused += 1
+
+    def _wrap_angles(self) -> None:
+        x = self._ekf.x
+        for i in (3, 5):  # keep roll and heading in (-pi, pi]
+            if not -math.pi < x[i] <= math.pi:
+                x[i] = ssa(x[i])
 
     # ----------------------------------------------------------------------------------
     # health

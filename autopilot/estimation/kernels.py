@@ -12,23 +12,23 @@ from autopilot.model.kinematics import J
 
 @njit(cache=True)
 def linearise(x, tau, p):
-    """A = ∂f/∂x (12 × 12) of the vehicle ODE x' = f(x, tau) at x, by central differences.
+    """A = ∂f/∂x (12 × 12) of the vehicle ODE x' = f(x, tau) at x, by forward differences.
 
-    The filter's Jacobian only (the control law's J_dot is analytic). Steps scale with each
-    state so that the truncation and round-off errors balance (~1e-8 relative).
+    The filter's Jacobian only (the control law's J_dot is analytic). Steps of ~1.5e-8 of
+    each state's scale keep the error near 1e-8 relative, far below what the filter's
+    linearisation itself neglects.
     """
     zero_current = np.zeros(3)
     A = np.empty((12, 12))
+    f0 = state_derivative(x, tau, zero_current, p)
     xp = x.copy()
     for j in range(12):
-        h = 1e-6 * max(1.0, abs(x[j]))
+        h = 1.5e-8 * max(1.0, abs(x[j]))
         xp[j] = x[j] + h
         fp = state_derivative(xp, tau, zero_current, p)
-        xp[j] = x[j] - h
-        fm = state_derivative(xp, tau, zero_current, p)
         xp[j] = x[j]
         for i in range(12):
-            A[i, j] = (fp[i] - fm[i]) / (2.0 * h)
+            A[i, j] = (fp[i] - f0[i]) / h
     return A
 
 
@@ -71,3 +71,58 @@ def predict_state(x, starts, ends, taus, max_step, p):
             out = rk4_vehicle_step(out, taus[i], zero_current, dt, p)
             now += dt
     return out
+
+
+@njit(cache=True)
+def predict(x, P, tau, dt, accel_psd, p):
+    """One EKF prediction over dt: (RK4 of the model, F P Fᵀ + Q), P kept symmetric."""
+    F = transition(x, tau, dt, p)
+    Q = process_noise(x, accel_psd, dt)
+    x_next = rk4_vehicle_step(x, tau, np.zeros(3), dt, p)
+    P_next = F @ P @ F.T + Q
+    return x_next, 0.5 * (P_next + P_next.T)
+
+
+@njit(cache=True)
+def gated_update(x, P, z, idx, R, angles, gate):
+    """EKF update with a selection H (rows ``idx``) in the Joseph form, if the normalised
+    innovation squared passes ``gate`` (a NaN NIS does not). Angle residuals are wrapped.
+
+    The same equations as filterpy's ``ExtendedKalmanFilter.update`` (K = P Hᵀ S⁻¹,
+    P = (I - K H) P (I - K H)ᵀ + K R Kᵀ), compiled: the tests hold the two to round-off.
+    Returns (x, P, nis, accepted).
+    """
+    m = idx.shape[0]
+    n = x.shape[0]
+    y = np.empty(m)
+    for a in range(m):
+        v = z[a] - x[idx[a]]
+        if angles[a]:
+            v = (v + np.pi) % (2.0 * np.pi)
+            if v == 0.0:
+                v = 2.0 * np.pi
+            v -= np.pi
+        y[a] = v
+    S = np.empty((m, m))
+    PHt = np.empty((n, m))
+    for i in range(n):
+        for a in range(m):
+            PHt[i, a] = P[i, idx[a]]
+    for a in range(m):
+        for b in range(m):
+            S[a, b] = PHt[idx[a], b] + R[a, b]
+    Si = np.linalg.inv(S)
+    nis = 0.0
+    for a in range(m):
+        for b in range(m):
+            nis += y[a] * Si[a, b] * y[b]
+    if not (nis <= gate):
+        return x, P, nis, False
+    K = PHt @ Si
+    x_new = x + K @ y
+    IKH = np.eye(n)
+    for i in range(n):
+        for a in range(m):
+            IKH[i, idx[a]] -= K[i, a]
+    P_new = IKH @ P @ IKH.T + K @ R @ K.T
+    return x_new, 0.5 * (P_new + P_new.T), nis, True

@@ -1,0 +1,55 @@
+"""The compiled EKF backend computes exactly filterpy's EKF equations: the same samples
+through both give the same state and covariance to round-off."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from autopilot.estimation import (
+    AttitudeSample,
+    DvlSample,
+    GyroSample,
+    NavigationFilter,
+    PressureSample,
+    UsblSample,
+    estimator_config_from_table,
+)
+from autopilot.model import VehicleModel
+from drivers.configfiles import load_vehicle
+
+
+def _run(backend: str, vehicle: str, fidelity: str, outlier: bool):
+    model = VehicleModel(load_vehicle(vehicle), fidelity)
+    config = dataclasses.replace(estimator_config_from_table({}), backend=backend)
+    nav = NavigationFilter(model, config, x0=np.r_[0.0, 0.0, 2.0, 0.0, 0.0, 3.1, np.zeros(6)])
+    rng = np.random.default_rng(5)
+    verdicts = []
+    for k in range(1, 400):
+        t = k * 0.01
+        nav.set_input(t, np.array([5.0, 1.0, 2.0, 0.0, 0.0, 0.3]) * np.sin(0.05 * k))
+        # heading near ±pi so that the wrapped residual matters
+        verdicts.append(nav.push(AttitudeSample(t, np.array([0.01, -0.02, -3.13]) + rng.normal(0, 0.005, 3))))
+        verdicts.append(nav.push(GyroSample(t, rng.normal(0, 0.003, 3))))
+        if k % 5 == 0:
+            verdicts.append(nav.push(PressureSample(t, 101325 + 1025 * 9.80665 * 2 + rng.normal(0, 20))))
+        if k % 12 == 0:
+            verdicts.append(nav.push(DvlSample(t, np.array([0.1, 0.0, 0.0]) + rng.normal(0, 0.01, 3))))
+        if k % 100 == 0:
+            position = np.array([0.2, 0.0, 2.0]) + rng.normal(0, 0.4, 3) + (50.0 if outlier and k == 200 else 0.0)
+            verdicts.append(nav.push(UsblSample(t, position)))
+        nav.advance(t)
+    return nav, verdicts
+
+
+@pytest.mark.parametrize("vehicle, fidelity", [("bluerov2-heavy", "full"), ("seed-auv", "seed")])
+def test_compiled_backend_matches_filterpy(vehicle, fidelity):
+    compiled, v1 = _run("compiled", vehicle, fidelity, outlier=True)
+    reference, v2 = _run("filterpy", vehicle, fidelity, outlier=True)
+    assert v1 == v2
+    assert compiled.report() == reference.report()
+    assert compiled.counters["usbl"].gated == 1  # the 50 m outlier, in both
+    np.testing.assert_allclose(compiled.x, reference.x, rtol=0, atol=1e-10)
+    # round-off in a Jacobian by differences grows over 400 steps: 1e-6 relative, 1e-12 absolute
+    np.testing.assert_allclose(compiled.P, reference.P, rtol=1e-6, atol=1e-12)
+    np.testing.assert_allclose(compiled.counters["ahrs"].nis, reference.counters["ahrs"].nis, rtol=1e-8)
