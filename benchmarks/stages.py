@@ -62,18 +62,27 @@ def law_evaluation() -> list[Measurement]:
 
 
 def compare_wall() -> list[Measurement]:
+    """The issue 2 goal (a 100 s compare of both laws <= 2 s) was set for the truth-fed loop;
+    the estimate-fed loop (the default since issue 4) is measured beside it, without a goal."""
+    from dataclasses import replace
+
     from sitl.runner import run_closed_loop
     from sitl.scenario import load_scenario
 
-    scenario = load_scenario("seed-path1")
-    run_closed_loop(scenario, "computed-torque")  # compile and warm
-    samples = []
-    for _ in range(5):
-        start = time.perf_counter()
-        for law in ("computed-torque", "pd"):
-            run_closed_loop(scenario, law)
-        samples.append(time.perf_counter() - start)
-    return [summarise("compare seed-path1 100 s, both laws (wall)", "s", samples, 2.0, "5 repeats")]
+    rows = []
+    base = load_scenario("seed-path1")
+    for mode, goal, repeats in (("truth", 2.0, 5), ("ekf", None, 3)):
+        scenario = replace(base, estimation=replace(base.estimation, mode=mode))
+        run_closed_loop(scenario, "computed-torque")  # compile and warm
+        samples = []
+        for _ in range(repeats):
+            start = time.perf_counter()
+            for law in ("computed-torque", "pd"):
+                run_closed_loop(scenario, law)
+            samples.append(time.perf_counter() - start)
+        label = "truth-fed" if mode == "truth" else "on the EKF"
+        rows.append(summarise(f"compare seed-path1 100 s, both laws, {label}", "s", samples, goal, f"{repeats} repeats"))
+    return rows
 
 
 def allocation() -> list[Measurement]:
