@@ -7,7 +7,6 @@ components: what the uncontrolled DOFs get too) and which thrusters hit a limit.
 
 from __future__ import annotations
 
-import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
@@ -36,12 +35,15 @@ class AllocationError(AuvbridgeError, ValueError):
 
 
 def checked_wrench(tau_body: np.ndarray) -> np.ndarray:
+    """The wrench as six float64s (the allocation kernels then refuse a non-finite one)."""
     tau = np.asarray(tau_body, dtype=np.float64)
     if tau.shape != (6,):
         raise AllocationError(f"a body wrench has 6 components, got shape {tau.shape}")
-    if not math.isfinite(tau.sum()):
-        raise AllocationError(f"the body wrench must be finite, got {tau.tolist()}")
     return tau
+
+
+def not_finite(tau: np.ndarray) -> AllocationError:
+    return AllocationError(f"the body wrench must be finite, got {tau.tolist()}")
 
 
 class Allocator(ABC):

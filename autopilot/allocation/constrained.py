@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from autopilot.allocation import kernels
-from autopilot.allocation.base import Allocation, Allocator, checked_wrench, register_allocator
+from autopilot.allocation.base import Allocation, Allocator, checked_wrench, not_finite, register_allocator
 from autopilot.allocation.effectiveness import AXIS_TO_WRENCH, WRENCH, ThrusterLayout
 from autopilot.allocation.pseudo_inverse import weighted_pseudo_inverse
 from autopilot.errors import ConfigError
@@ -75,7 +75,9 @@ class PriorityAllocator(Allocator):
     def allocate(self, tau_body: np.ndarray) -> Allocation:
         tau = checked_wrench(tau_body)
         lo, hi = self.layout.f_min, self.layout.f_max
-        x0, achieved, clipped = kernels.pinv_allocate(self.P, self.dofs, tau, self._B, lo, hi)
+        x0, achieved, clipped, finite = kernels.pinv_allocate(self.P, self.dofs, tau, self._B, lo, hi)
+        if not finite:
+            raise not_finite(tau)
         if not clipped.any():
             return Allocation(x0, achieved, clipped)
         x, _, _ = kernels.lexicographic(self._B_rows, self._level_of_row, tau[self.dofs], self.weights, lo, hi, x0, self._max_iter)

@@ -47,8 +47,12 @@ def pinv_forces(P, dofs, tau):
 
 @njit(cache=True)
 def pinv_allocate(P, dofs, tau, B, f_min, f_max):
-    """f = P tau[dofs], clipped: (f clipped, B f, saturated flags), in one call."""
-    return clip_and_wrench(pinv_forces(P, dofs, tau), B, f_min, f_max)
+    """f = P tau[dofs], clipped: (f clipped, B f, saturated flags, tau finite), in one call."""
+    total = 0.0
+    for i in range(tau.shape[0]):
+        total += tau[i]
+    f, achieved, saturated = clip_and_wrench(pinv_forces(P, dofs, tau), B, f_min, f_max)
+    return f, achieved, saturated, np.isfinite(total)
 
 
 @njit(cache=True)

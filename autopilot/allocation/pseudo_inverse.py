@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from autopilot.allocation import kernels
-from autopilot.allocation.base import Allocation, Allocator, checked_wrench, register_allocator
+from autopilot.allocation.base import Allocation, Allocator, checked_wrench, not_finite, register_allocator
 from autopilot.allocation.effectiveness import ThrusterLayout
 from autopilot.errors import ConfigError
 
@@ -39,7 +39,8 @@ class PseudoInverseAllocator(Allocator):
         self._B = np.ascontiguousarray(layout.B)
 
     def allocate(self, tau_body: np.ndarray) -> Allocation:
-        forces, achieved, saturated = kernels.pinv_allocate(
-            self.P, self.dofs, checked_wrench(tau_body), self._B, self.layout.f_min, self.layout.f_max
-        )
+        tau = checked_wrench(tau_body)
+        forces, achieved, saturated, finite = kernels.pinv_allocate(self.P, self.dofs, tau, self._B, self.layout.f_min, self.layout.f_max)
+        if not finite:
+            raise not_finite(tau)
         return Allocation(forces, achieved, saturated)
