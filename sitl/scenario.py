@@ -37,9 +37,8 @@ A scenario file (``configs/scenarios/*.toml``)::
     mode = "ekf"                       # or "truth": feed the laws the true state
     seed = 0                           # the sensors' noise
     fusion_delay_s = 0.3
-    [sensors.dvl]                      # optional: the plant's sensor models (default: the filter's set)
-    kind = "dvl"
-    dropouts = [[40.0, 50.0]]          # no bottom lock from 40 s to 50 s
+    [sensors.dvl]                      # optional: one sensor's model (the others keep the defaults;
+    dropouts = [[40.0, 50.0]]          # enabled = false removes one): no bottom lock 40-50 s
 
     [metrics]
     transient_s = 30.0                 # "max error after the transient" starts here
@@ -289,12 +288,20 @@ def _estimation_from_tables(top: Table, fidelity: str) -> EstimationSpec:
         est._used.add(key)
     est.reject_unknown()
     config = estimator_config_from_table(Table(filter_raw, source=top.source, path="estimation"))
+    # the plant carries the filter's sensors with the default models; a [sensors.NAME] table
+    # replaces that sensor's model (or adds a sensor), and `enabled = false` removes it
+    models = {s.name: default_model(s.kind, s.name) for s in config.sensors}
     sensors_table = top.table("sensors", required=False)
-    if list(sensors_table.raw):
-        models = tuple(sensor_model_from_table(name, sensors_table.table(name)) for name in list(sensors_table.raw))
-    else:  # the filter's own sensors, with the default models
-        models = tuple(default_model(s.kind, s.name) for s in config.sensors)
+    for name in list(sensors_table.raw):
+        table = sensors_table.table(name)
+        if not table.boolean("enabled", True):
+            models.pop(name, None)
+            continue
+        if not table.has("kind") and name in models:
+            table.raw = dict(table.raw, kind=models[name].kind)
+        models[name] = sensor_model_from_table(name, table)
     sensors_table.reject_unknown()
+    models = tuple(models.values())
     disturbance = None
     plant = top.table("plant")
     if plant.has("disturbance_accel_psd"):

@@ -28,7 +28,8 @@ Rejection. A sample is ``invalid`` (never fused) when it is NaN, infinite or out
 physical range, a DVL without bottom lock, or a GPS fix while the vehicle is below
 ``gps_max_depth_m``; ``gated`` when its normalised innovation squared exceeds the chi-square
 bound for ``gate_probability`` (a NaN NIS fails the comparison and is gated too). A sensor
-silent for longer than its timeout is ``stale``. :meth:`health` sums this up for the loop.
+silent for longer than its timeout (no valid sample *arriving*; the fusion delay does not
+count as silence) is ``stale``. :meth:`health` sums this up for the loop.
 """
 
 from __future__ import annotations
@@ -216,6 +217,8 @@ class NavigationFilter:
             counters.invalid += 1
             return "invalid"
         counters.last_t = t
+        # a sensor is alive when its samples arrive, not when the horizon reaches them
+        self._last_seen[spec.name] = max(self._last_seen[spec.name], t)
         heapq.heappush(self._queue, (t, self._seq, sample, z))
         self._seq += 1
         return "queued"
@@ -284,8 +287,8 @@ class NavigationFilter:
                 if self._compiled:
                     ekf.x, ekf.P = kernels.predict(ekf.x, ekf.P, tau, dt, self._accel_psd, self._packed)
                 else:
-                    ekf.F = kernels.transition(ekf.x, tau, dt, self._packed)
-                    ekf.Q = kernels.process_noise(ekf.x, self._accel_psd, dt)
+                    ekf.F, F_half = kernels.transition_and_half(ekf.x, tau, dt, self._packed)
+                    ekf.Q = kernels.process_noise_simpson(ekf.F, F_half, self._accel_psd, dt)
                     ekf.predict(u=(tau, dt))
                     ekf.P = 0.5 * (ekf.P + ekf.P.T)
                 now += dt
@@ -352,7 +355,6 @@ class NavigationFilter:
     def _fuse(self, sample: Sample, z: np.ndarray) -> None:
         spec = self.config.by_name[sample.sensor]
         counters = self.counters[spec.name]
-        self._last_seen[spec.name] = max(self._last_seen[spec.name], sample.t)
         ekf = self._ekf
         if spec.kind == "gps" and not (ekf.x[2] <= self.config.gps_max_depth_m):
             counters.invalid += 1  # no GPS fix below the surface

@@ -35,27 +35,33 @@ def linearise(x, tau, p):
 @njit(cache=True)
 def transition(x, tau, dt, p):
     """F ≈ exp(A dt) to second order: I + A dt + (A dt)² / 2, with A from :func:`linearise`."""
-    Ad = linearise(x, tau, p) * dt
-    F = np.eye(12) + Ad + 0.5 * (Ad @ Ad)
+    F, _ = transition_and_half(x, tau, dt, p)
     return F
 
 
 @njit(cache=True)
-def process_noise(x, accel_psd, dt):
-    """Q over dt for white acceleration noise on nu (power spectral densities ``accel_psd``, 6).
+def transition_and_half(x, tau, dt, p):
+    """(F over dt, F over dt/2), both to second order in A dt."""
+    Ad = linearise(x, tau, p) * dt
+    Ad2 = Ad @ Ad
+    F = np.eye(12) + Ad + 0.5 * Ad2
+    F_half = np.eye(12) + 0.5 * Ad + 0.125 * Ad2
+    return F, F_half
 
-    With q = diag(accel_psd) on nu_dot and eta_dot = J(eta) nu:
-    Q_nn = q dt, Q_en = J q dt²/2, Q_ee = J q Jᵀ dt³/3.
+
+@njit(cache=True)
+def process_noise_simpson(F, F_half, accel_psd, dt):
+    """Q = ∫₀^dt Φ(s) G q Gᵀ Φ(s)ᵀ ds by Simpson's rule, for white acceleration noise on nu
+    (G = [0; I], q = diag(accel_psd)): dt/6 (G q Gᵀ + 4 Φ(dt/2) G q Gᵀ Φ(dt/2)ᵀ + F G q Gᵀ Fᵀ).
+
+    Unlike q dt, it keeps the damping inside the step (a fast vehicle's velocity noise does not
+    pile up as a random walk) and gives the pose block its dt³/3 exactly.
     """
-    Jm = J(x[0:6])
-    q = np.diag(accel_psd)
-    Jq = Jm @ q
-    Q = np.empty((12, 12))
-    Q[0:6, 0:6] = Jq @ Jm.T * (dt**3 / 3.0)
-    Q[0:6, 6:12] = Jq * (dt**2 / 2.0)
-    Q[6:12, 0:6] = Q[0:6, 6:12].T
-    Q[6:12, 6:12] = q * dt
-    return Q
+    Qc = np.zeros((12, 12))
+    for i in range(6):
+        Qc[6 + i, 6 + i] = accel_psd[i]
+    Q = (Qc + 4.0 * (F_half @ Qc @ F_half.T) + F @ Qc @ F.T) * (dt / 6.0)
+    return 0.5 * (Q + Q.T)
 
 
 @njit(cache=True)
@@ -76,8 +82,8 @@ def predict_state(x, starts, ends, taus, max_step, p):
 @njit(cache=True)
 def predict(x, P, tau, dt, accel_psd, p):
     """One EKF prediction over dt: (RK4 of the model, F P Fᵀ + Q), P kept symmetric."""
-    F = transition(x, tau, dt, p)
-    Q = process_noise(x, accel_psd, dt)
+    F, F_half = transition_and_half(x, tau, dt, p)
+    Q = process_noise_simpson(F, F_half, accel_psd, dt)
     x_next = rk4_vehicle_step(x, tau, np.zeros(3), dt, p)
     P_next = F @ P @ F.T + Q
     return x_next, 0.5 * (P_next + P_next.T)
