@@ -23,6 +23,8 @@ examples:
   auvbridge compare configs/scenarios/seed-path2.toml --out /tmp/path2
   auvbridge compare bluerov2-heavy-path1 --actuators ideal   the same path without thruster limits
   auvbridge compare seed-path1 --estimation truth           the laws fed the true state
+  auvbridge consistency seed-path1 --accel-psd 0.02 0.02 0.02 0 0 0.01
+                                               NEES/NIS of the filter over 30 seeded runs
   auvbridge list                               the vehicles and scenarios shipped in configs/
   auvbridge show-vehicle bluerov2-heavy        a vehicle's validated parameters
 
@@ -120,6 +122,35 @@ def _with_laws(scenario, laws):
     return replace(scenario, control=replace(scenario.control, laws=tuple(laws)))
 
 
+def _cmd_consistency(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    import numpy as np
+
+    from sitl.consistency import monte_carlo
+    from sitl.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    if args.accel_psd is not None:
+        est = scenario.estimation
+        scenario = replace(scenario, estimation=replace(est, filter=replace(est.filter, accel_psd=np.array(args.accel_psd))))
+    print(
+        f"consistency: {scenario.name}, {args.runs} runs of {args.duration:g} s, law {args.law}; "
+        f"plant noise = filter accel_psd {[float(v) for v in scenario.estimation.filter.accel_psd]}"
+    )
+    c = monte_carlo(scenario, args.law, runs=args.runs, duration_s=args.duration, fixed_times_s=tuple(args.times))
+    lo, hi = c.nees_interval
+    for t, v in zip(c.fixed_times_s, c.nees_at_times):
+        print(f"  mean NEES at {t:g} s: {v:.3f}  (95 % interval {lo:.2f}..{hi:.2f}) {'inside' if lo <= v <= hi else 'OUTSIDE'}")
+    v = c.nees_time_average
+    print(f"  time-averaged NEES:  {v:.3f}  {'inside' if lo <= v <= hi else 'OUTSIDE'}")
+    for name, value in c.nis.items():
+        a, b = c.nis_interval[name]
+        print(f"  mean NIS {name:<9} {value:.3f}  (95 % interval {a:.2f}..{b:.2f}) {'inside' if a <= value <= b else 'OUTSIDE'}")
+    print(f"  gated: {c.gated_share:.3%} of the samples that reached the gate")
+    return 0
+
+
 def _cmd_list(args: argparse.Namespace) -> int:
     from drivers.configfiles import PROJECT_CONFIGS, available
 
@@ -182,6 +213,20 @@ def build_parser() -> argparse.ArgumentParser:
         help="fly on the EKF's estimate from simulated sensors, or on the true state (default: the scenario's, ekf)",
     )
     compare.set_defaults(func=_cmd_compare)
+
+    cons = sub.add_parser(
+        "consistency",
+        help="Monte Carlo NEES/NIS check of the navigation filter on a scenario",
+        description="Fly a scenario N times with seeded sensors and the filter's process noise made real in "
+        "the plant, and print the mean NEES and each sensor's mean NIS against their 95 % chi-square intervals.",
+    )
+    cons.add_argument("scenario", help="scenario name or path (use one whose uncontrolled axes cannot tumble)")
+    cons.add_argument("--runs", type=int, default=30)
+    cons.add_argument("--duration", type=float, default=12.0, help="seconds per run (default 12)")
+    cons.add_argument("--law", default="computed-torque")
+    cons.add_argument("--times", type=float, nargs="+", default=[4.0, 8.0, 12.0], help="fixed times for the NEES test")
+    cons.add_argument("--accel-psd", type=float, nargs=6, metavar="Q", help="the filter's (and plant's) accel_psd")
+    cons.set_defaults(func=_cmd_consistency)
 
     lst = sub.add_parser("list", help="list the vehicles and scenarios in configs/")
     lst.set_defaults(func=_cmd_list)

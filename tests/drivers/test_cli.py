@@ -140,3 +140,15 @@ axes = ["x", "y", "z", "phi", "psi"]
     proc = _auvbridge("compare", str(scenario), "--actuators", "thrusters", "--out", str(tmp_path / "o"))
     assert proc.returncode == 2
     assert "cannot act independently on K" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_consistency_prints_nees_and_nis_against_their_intervals():
+    proc = _auvbridge("consistency", "seed-path1", "--runs", "3", "--duration", "4", "--times", "3", "--accel-psd", "0.02", "0.02", "0.02", "0", "0", "0.01")
+    assert proc.returncode == 0, proc.stderr
+    assert "mean NEES at 3 s" in proc.stdout and "95 % interval" in proc.stdout
+    for sensor in ("pressure", "ahrs", "gyro", "dvl", "usbl"):
+        assert f"mean NIS {sensor}" in proc.stdout
+    # 3 runs: the interval for the mean of 3 chi2(12) is [chi2.ppf(.025, 36)/3, chi2.ppf(.975, 36)/3]
+    from scipy.stats import chi2
+
+    assert f"{chi2.ppf(0.025, 36) / 3:.2f}..{chi2.ppf(0.975, 36) / 3:.2f}" in proc.stdout
