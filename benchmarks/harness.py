@@ -46,8 +46,10 @@ def time_per_call(fn: Callable[[], object], *, calls: int, warmup: int = 200, re
     return samples
 
 
-def measure(stage: str, fn: Callable[[], object], *, calls: int = 20000, goal_us: float | None = None, note: str = "") -> Measurement:
-    samples = time_per_call(fn, calls=calls)
+def measure(
+    stage: str, fn: Callable[[], object], *, calls: int = 20000, warmup: int = 200, goal_us: float | None = None, note: str = ""
+) -> Measurement:
+    samples = time_per_call(fn, calls=calls, warmup=warmup)
     return summarise(stage, "µs", samples, goal_us, note)
 
 

@@ -153,12 +153,13 @@ def estimation() -> list[Measurement]:
     for kind, sample_at in make.items():
         nav = NavigationFilter(model, config, x0=np.r_[0.0, 0.0, 2.0, np.zeros(9)])
         nav.set_input(0.0, np.array([5.0, 0.0, 1.0, 0.0, 0.0, 0.2]))
-        clock = iter(range(1, 10**9))
+        samples = iter([sample_at(k * 0.01) for k in range(1, 5300)])  # made before the clock runs
         rows.append(
             measure(
                 f"EKF predict 10 ms + update, {kind}",
-                lambda: nav.process(sample_at(next(clock) * 0.01)),
+                lambda: nav.process(next(samples)),
                 calls=5000,
+                warmup=200,
                 goal_us=25.0,
             )
         )
@@ -168,6 +169,8 @@ def estimation() -> list[Measurement]:
     kf.Q *= 1e-4
     z = np.zeros(3)
     rows.append(measure("filterpy KalmanFilter 12 states, predict+update (ref)", lambda: (kf.predict(), kf.update(z)), calls=5000))
+    reference = rows[-1].median
+    rows = [replace(r, note=f"vs filterpy KF here: {r.median / reference:.2f}") if r.stage.startswith("EKF") else r for r in rows]
     return rows
 
 

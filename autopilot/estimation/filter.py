@@ -230,10 +230,9 @@ class NavigationFilter:
         if verdict != "queued":
             return verdict
         t_s, _, queued, z = heapq.heappop(self._queue)
-        self._predict_to(t_s)
         counters = self.counters[queued.sensor]
         before = counters.fused
-        self._fuse(queued, z)
+        self._predict_and_fuse(t_s, queued, z)
         self._newest = max(self._newest, t_s)
         return "fused" if counters.fused > before else "gated"
 
@@ -248,8 +247,7 @@ class NavigationFilter:
         horizon = max(self._t, t_now - self.config.fusion_delay_s)
         while self._queue and self._queue[0][0] <= horizon:
             t_s, _, sample, z = heapq.heappop(self._queue)
-            self._predict_to(t_s)
-            self._fuse(sample, z)
+            self._predict_and_fuse(t_s, sample, z)
         self._predict_to(horizon)
         self._prune_inputs()
         for spec in self.config.sensors:
@@ -261,6 +259,8 @@ class NavigationFilter:
     def _segments(self, t0: float, t1: float) -> list[tuple[float, float, np.ndarray]]:
         """(start, end, tau) pieces of [t0, t1] with the recorded inputs."""
         inputs = self._inputs
+        if len(inputs) == 1:
+            return [(t0, t1, inputs[0][1])] if t1 > t0 else []
         # the input in force at t0 is the last one that starts at or before it
         i = max(0, bisect.bisect_right(inputs, t0, key=lambda item: item[0]) - 1)
         out = []
@@ -352,6 +352,28 @@ class NavigationFilter:
             return z if z.shape == (2,) and np.all(np.abs(z) <= 1e7) else None
         return None
 
+    def _predict_and_fuse(self, t_s: float, sample: Sample, z: np.ndarray) -> None:
+        spec = self.config.by_name[sample.sensor]
+        if self._compiled and spec.kind != "gps" and t_s > self._t:
+            segments = self._segments(self._t, t_s)
+            if len(segments) == 1:  # one held wrench: predict and update in one compiled call
+                ekf = self._ekf
+                counters = self.counters[spec.name]
+                ekf.x, ekf.P, nis, accepted = kernels.predict_and_update(
+                    ekf.x, ekf.P, self._t, t_s, segments[0][2], self.config.predict_step_s, self._accel_psd,
+                    self._packed, z, self._index[spec.name], self._R[spec.name], self._angle_mask[spec.name],
+                    self._gates[spec.name],
+                )
+                self._t = t_s
+                counters.nis.append(nis)
+                if accepted:
+                    counters.fused += 1
+                else:
+                    counters.gated += 1
+                return
+        self._predict_to(t_s)
+        self._fuse(sample, z)
+
     def _fuse(self, sample: Sample, z: np.ndarray) -> None:
         spec = self.config.by_name[sample.sensor]
         counters = self.counters[spec.name]
@@ -369,7 +391,6 @@ class NavigationFilter:
             if not accepted:
                 counters.gated += 1
                 return
-            self._wrap_angles()
             counters.fused += 1
             return
         y = z - ekf.x[idx]

@@ -96,7 +96,7 @@ def gated_update(x, P, z, idx, R, angles, gate):
 
     The same equations as filterpy's ``ExtendedKalmanFilter.update`` (K = P Hᵀ S⁻¹,
     P = (I - K H) P (I - K H)ᵀ + K R Kᵀ), compiled: the tests hold the two to round-off.
-    Returns (x, P, nis, accepted).
+    Roll and heading are kept in (-pi, pi]. Returns (x, P, nis, accepted).
     """
     m = idx.shape[0]
     n = x.shape[0]
@@ -131,4 +131,20 @@ def gated_update(x, P, z, idx, R, angles, gate):
         for a in range(m):
             IKH[i, idx[a]] -= K[i, a]
     P_new = IKH @ P @ IKH.T + K @ R @ K.T
+    for i in (3, 5):  # keep roll and heading in (-pi, pi]
+        if not (-np.pi < x_new[i] <= np.pi):
+            v = (x_new[i] + np.pi) % (2.0 * np.pi)
+            x_new[i] = (2.0 * np.pi if v == 0.0 else v) - np.pi
     return x_new, 0.5 * (P_new + P_new.T), nis, True
+
+
+@njit(cache=True)
+def predict_and_update(x, P, t0, t1, tau, max_step, accel_psd, p, z, idx, R, angles, gate):
+    """Predict from t0 to t1 under one held wrench (steps of at most ``max_step``), then the
+    gated update: the common case of one sample, in one call. Returns (x, P, nis, accepted)."""
+    now = t0
+    while t1 - now > 1e-12:
+        dt = min(max_step, t1 - now)
+        x, P = predict(x, P, tau, dt, accel_psd, p)
+        now += dt
+    return gated_update(x, P, z, idx, R, angles, gate)
