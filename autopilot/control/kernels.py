@@ -7,7 +7,7 @@ from numba import njit
 
 from autopilot.linalg import solve_small
 from autopilot.model.dynamics import P_M_INV, hydro_and_restoring, mat6, matvec
-from autopilot.model.kinematics import J, J_dot, J_inv, ssa
+from autopilot.model.kinematics import J, J_dot, ssa
 
 
 @njit(cache=True)

@@ -7,7 +7,6 @@ from numba import njit
 
 from autopilot.model.dynamics import state_derivative
 from autopilot.model.integration import rk4_vehicle_step
-from autopilot.model.kinematics import J
 
 
 @njit(cache=True)

@@ -23,7 +23,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from autopilot.model.kinematics import Rzyx, Tzyx, skew
+from autopilot.model.kinematics import skew
 
 
 class ModelArrays(NamedTuple):

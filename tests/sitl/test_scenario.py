@@ -1,8 +1,6 @@
 """Scenario files: the shipped ones load; bad ones fail with a ConfigError naming the key."""
 
 import copy
-import math
-from pathlib import Path
 
 import numpy as np
 import pytest
