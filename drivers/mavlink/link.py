@@ -1,0 +1,148 @@
+"""A MAVLink 2 link over UDP on a socket of our own.
+
+Endpoints as MAVProxy and QGroundControl write them: ``udpin:HOST:PORT`` binds and talks to
+whoever last sent to it; ``udpout:HOST:PORT`` sends to that address from an ephemeral port.
+Every datagram is parsed on its own (:class:`~drivers.mavlink.parser.DatagramParser`);
+socket errors are counted, never raised from :meth:`recv` or :meth:`send`; only failing to
+open the socket raises :class:`MavlinkError`. Sent and received packets go to a tlog when
+one is given.
+"""
+
+from __future__ import annotations
+
+import select
+import socket
+from dataclasses import dataclass
+
+from autopilot.errors import AuvbridgeError
+from drivers.mavlink.parser import DatagramParser
+from drivers.mavlink.protocol import dialect
+from drivers.mavlink.tlog import TlogWriter
+
+MAX_DATAGRAM = 65535
+
+
+class MavlinkError(AuvbridgeError, ConnectionError):
+    """A MAVLink link that cannot be opened (bad endpoint, address in use)."""
+
+
+@dataclass
+class LinkCounters:
+    sent: int = 0
+    send_errors: int = 0
+    no_peer: int = 0
+    received_datagrams: int = 0
+    receive_errors: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return dict(self.__dict__)
+
+
+def parse_endpoint(text: str) -> tuple[str, str, int]:
+    """``udpin:HOST:PORT`` / ``udpout:HOST:PORT`` → (mode, host, port)."""
+    parts = text.split(":")
+    if len(parts) != 3 or parts[0] not in ("udpin", "udpout"):
+        raise MavlinkError(f"endpoint {text!r}: expected udpin:HOST:PORT or udpout:HOST:PORT")
+    try:
+        port = int(parts[2])
+    except ValueError:
+        raise MavlinkError(f"endpoint {text!r}: port must be a number") from None
+    if not 0 <= port <= 65535:
+        raise MavlinkError(f"endpoint {text!r}: port must be in 0..65535")
+    return parts[0], parts[1], port
+
+
+class UdpLink:
+    """One MAVLink 2 endpoint as system ``system_id``, component ``component_id``."""
+
+    def __init__(self, endpoint: str, *, system_id: int, component_id: int, tlog: TlogWriter | None = None):
+        self.mode, host, port = parse_endpoint(endpoint)
+        self.parser = DatagramParser()
+        self.mav = self.parser.mav  # one protocol object packs and parses: one signing state
+        self.mav.srcSystem = system_id
+        self.mav.srcComponent = component_id
+        self.tlog = tlog
+        self.counters = LinkCounters()
+        try:
+            self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            if self.mode == "udpin":
+                self.sock.bind((host, port))
+                self.peer: tuple[str, int] | None = None
+            else:
+                self.sock.bind((host if host.startswith("127.") else "0.0.0.0", 0))
+                self.peer = (host, port)
+        except OSError as exc:
+            raise MavlinkError(f"cannot open {endpoint}: {exc.strerror or exc}") from exc
+        self.sock.setblocking(False)
+
+    @property
+    def address(self) -> tuple[str, int]:
+        """The local (host, port) the socket is bound to."""
+        return self.sock.getsockname()
+
+    def send(self, msg) -> bytes | None:
+        """Pack and send ``msg`` (a :data:`dialect` message); returns the packet or None."""
+        packet = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        if self.peer is None:
+            self.counters.no_peer += 1
+            return None
+        return self.send_bytes(packet)
+
+    def send_bytes(self, packet: bytes) -> bytes | None:
+        if self.peer is None:
+            self.counters.no_peer += 1
+            return None
+        try:
+            self.sock.sendto(packet, self.peer)
+        except OSError:
+            self.counters.send_errors += 1
+            return None
+        self.counters.sent += 1
+        if self.tlog is not None:
+            self.tlog.write(packet)
+        return packet
+
+    def recv(self, timeout_s: float = 0.0, *, max_datagrams: int = 256) -> list:
+        """Messages from the datagrams that arrive within ``timeout_s`` (at most ``max_datagrams``)."""
+        out = []
+        wait = timeout_s
+        for _ in range(max_datagrams):
+            try:
+                ready, _, _ = select.select([self.sock], [], [], wait)
+            except (OSError, ValueError):
+                self.counters.receive_errors += 1
+                break
+            if not ready:
+                break
+            try:
+                data, sender = self.sock.recvfrom(MAX_DATAGRAM)
+            except BlockingIOError:
+                break
+            except OSError:  # e.g. ICMP port unreachable reported on the next read
+                self.counters.receive_errors += 1
+                continue
+            self.counters.received_datagrams += 1
+            if self.mode == "udpin":
+                self.peer = sender
+            messages = self.parser.parse(data)
+            if self.tlog is not None:
+                for msg in messages:
+                    self.tlog.write(bytes(msg.get_msgbuf()))
+            out.extend(messages)
+            wait = 0.0  # drain what is already there, then return
+        return out
+
+    def close(self) -> None:
+        self.sock.close()
+        if self.tlog is not None:
+            self.tlog.close()
+
+    def __enter__(self) -> "UdpLink":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+__all__ = ["LinkCounters", "MavlinkError", "UdpLink", "dialect", "parse_endpoint"]
