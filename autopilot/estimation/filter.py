@@ -163,6 +163,12 @@ class NavigationFilter:
         self._angle_mask = {s.name: np.array(s.angles, dtype=np.bool_) for s in config.sensors}
         self._R = {s.name: np.diag(self._measurement_sigma(s) ** 2) for s in config.sensors}
         self.unknown_sensor_samples = 0
+        self._settings = np.concatenate(([config.predict_step_s], self._accel_psd))
+        self._sensor_constants = {
+            s.name: kernels.pack_sensor(self._index[s.name], self._R[s.name], self._angle_mask[s.name], self._gates[s.name])
+            for s in config.sensors
+            if s.indices
+        }
 
     # ----------------------------------------------------------------------------------
     # inputs
@@ -194,6 +200,15 @@ class NavigationFilter:
 
     def push(self, sample: Sample) -> str:
         """Queue a sample for fusion; returns ``"queued"`` or why it was refused."""
+        accepted = self._accept(sample)
+        if isinstance(accepted, str):
+            return accepted
+        heapq.heappush(self._queue, (sample.t, self._seq, sample, accepted))
+        self._seq += 1
+        return "queued"
+
+    def _accept(self, sample: Sample) -> np.ndarray | str:
+        """The sample's measurement vector, or why it is refused (counted)."""
         kind = SAMPLE_KIND.get(type(sample))
         spec = self.config.by_name.get(getattr(sample, "sensor", None))
         if kind is None or spec is None or spec.kind != kind:
@@ -219,21 +234,19 @@ class NavigationFilter:
         counters.last_t = t
         # a sensor is alive when its samples arrive, not when the horizon reaches them
         self._last_seen[spec.name] = max(self._last_seen[spec.name], t)
-        heapq.heappush(self._queue, (t, self._seq, sample, z))
-        self._seq += 1
-        return "queued"
+        return z
 
     def process(self, sample: Sample) -> str:
         """Predict to the sample's time and fuse it now, without the fusion delay (replay of a
-        time-ordered log, benchmarks). Returns what :meth:`push` returns, or "fused"/"gated"."""
-        verdict = self.push(sample)
-        if verdict != "queued":
-            return verdict
-        t_s, _, queued, z = heapq.heappop(self._queue)
-        counters = self.counters[queued.sensor]
+        time-ordered log, benchmarks). Returns what :meth:`push` refuses with, or "fused" /
+        "gated"."""
+        z = self._accept(sample)
+        if isinstance(z, str):
+            return z
+        counters = self.counters[sample.sensor]
         before = counters.fused
-        self._predict_and_fuse(t_s, queued, z)
-        self._newest = max(self._newest, t_s)
+        self._predict_and_fuse(sample.t, sample, z)
+        self._newest = max(self._newest, sample.t)
         return "fused" if counters.fused > before else "gated"
 
     # ----------------------------------------------------------------------------------
@@ -338,18 +351,16 @@ class NavigationFilter:
             return z  # the update wraps the angle residuals
         if kind == "gyro":
             z = np.asarray(sample.rates_body, dtype=np.float64)
-            return z if z.shape == (3,) and abs(z).max() <= 35.0 else None  # NaN fails too
+            return z if z.shape == (3,) and _all_within(z, 35.0) else None
         if kind == "dvl":
             z = np.asarray(sample.velocity_body, dtype=np.float64)
-            ok = bool(sample.valid) and z.shape == (3,) and abs(z).max() <= 20.0
-            return z if ok else None
+            return z if bool(sample.valid) and z.shape == (3,) and _all_within(z, 20.0) else None
         if kind == "usbl":
             z = np.asarray(sample.position_ned, dtype=np.float64)
-            ok = z.shape == (3,) and np.all(np.abs(z) <= 1e6) and -10.0 <= z[2] <= 11000.0
-            return z if ok else None
+            return z if z.shape == (3,) and _all_within(z, 1e6) and -10.0 <= z[2] <= 11000.0 else None
         if kind == "gps":
             z = np.asarray(sample.north_east, dtype=np.float64)
-            return z if z.shape == (2,) and np.all(np.abs(z) <= 1e7) else None
+            return z if z.shape == (2,) and _all_within(z, 1e7) else None
         return None
 
     def _predict_and_fuse(self, t_s: float, sample: Sample, z: np.ndarray) -> None:
@@ -359,10 +370,8 @@ class NavigationFilter:
             if len(segments) == 1:  # one held wrench: predict and update in one compiled call
                 ekf = self._ekf
                 counters = self.counters[spec.name]
-                ekf.x, ekf.P, nis, accepted = kernels.predict_and_update(
-                    ekf.x, ekf.P, self._t, t_s, segments[0][2], self.config.predict_step_s, self._accel_psd,
-                    self._packed, z, self._index[spec.name], self._R[spec.name], self._angle_mask[spec.name],
-                    self._gates[spec.name],
+                ekf.x, ekf.P, nis, accepted = kernels.predict_and_update_packed(
+                    ekf.x, ekf.P, self._t, t_s, segments[0][2], self._settings, self._packed, self._sensor_constants[spec.name], z
                 )
                 self._t = t_s
                 counters.nis.append(nis)
@@ -436,6 +445,12 @@ class NavigationFilter:
     def report(self) -> dict[str, dict[str, object]]:
         """Counters per sensor (fused, gated, invalid, late, unused, stale)."""
         return {name: c.as_dict() for name, c in self.counters.items()}
+
+
+def _all_within(z: np.ndarray, bound: float) -> bool:
+    """Every entry finite and within ±bound (scalar compares: cheaper than numpy on 2-3 entries;
+    a NaN fails the comparison)."""
+    return all(-bound <= v <= bound for v in z.tolist())
 
 
 def _selection(indices: tuple[int, ...]) -> np.ndarray:

@@ -18,10 +18,10 @@ def linearise(x, tau, p):
     linearisation itself neglects.
     """
     zero_current = np.zeros(3)
-    A = np.empty((12, 12))
+    A = np.zeros((12, 12))  # columns 0-2 stay zero: nothing in the model depends on position
     f0 = state_derivative(x, tau, zero_current, p)
     xp = x.copy()
-    for j in range(12):
+    for j in range(3, 12):
         h = 1.5e-8 * max(1.0, abs(x[j]))
         xp[j] = x[j] + h
         fp = state_derivative(xp, tau, zero_current, p)
@@ -56,11 +56,19 @@ def process_noise_simpson(F, F_half, accel_psd, dt):
     Unlike q dt, it keeps the damping inside the step (a fast vehicle's velocity noise does not
     pile up as a random walk) and gives the pose block its dt³/3 exactly.
     """
-    Qc = np.zeros((12, 12))
-    for i in range(6):
-        Qc[6 + i, 6 + i] = accel_psd[i]
-    Q = (Qc + 4.0 * (F_half @ Qc @ F_half.T) + F @ Qc @ F.T) * (dt / 6.0)
-    return 0.5 * (Q + Q.T)
+    # G q Gᵀ has only the nu block: Φ G q Gᵀ Φᵀ = Φ[:, 6:] q Φ[:, 6:]ᵀ, summed without the zeros
+    Q = np.zeros((12, 12))
+    w = dt / 6.0
+    for i in range(12):
+        for j in range(i, 12):
+            acc = 0.0
+            for k in range(6):
+                acc += accel_psd[k] * (4.0 * F_half[i, 6 + k] * F_half[j, 6 + k] + F[i, 6 + k] * F[j, 6 + k])
+            Q[i, j] = acc * w
+            Q[j, i] = Q[i, j]
+    for k in range(6):
+        Q[6 + k, 6 + k] += accel_psd[k] * w
+    return Q
 
 
 @njit(cache=True)
@@ -86,6 +94,35 @@ def predict(x, P, tau, dt, accel_psd, p):
     x_next = rk4_vehicle_step(x, tau, np.zeros(3), dt, p)
     P_next = F @ P @ F.T + Q
     return x_next, 0.5 * (P_next + P_next.T)
+
+
+@njit(cache=True)
+def _inverse_small(S):
+    """S⁻¹ for the 1-3 dimensional innovation covariance, by Gauss-Jordan with partial
+    pivoting (LAPACK's call costs more than the arithmetic at this size)."""
+    m = S.shape[0]
+    A = S.copy()
+    inv = np.eye(m)
+    for col in range(m):
+        piv = col
+        for r in range(col + 1, m):
+            if abs(A[r, col]) > abs(A[piv, col]):
+                piv = r
+        if piv != col:
+            for j in range(m):
+                A[col, j], A[piv, j] = A[piv, j], A[col, j]
+                inv[col, j], inv[piv, j] = inv[piv, j], inv[col, j]
+        d = A[col, col]
+        for j in range(m):
+            A[col, j] /= d
+            inv[col, j] /= d
+        for r in range(m):
+            if r != col:
+                factor = A[r, col]
+                for j in range(m):
+                    A[r, j] -= factor * A[col, j]
+                    inv[r, j] -= factor * inv[col, j]
+    return inv
 
 
 @njit(cache=True)
@@ -116,7 +153,7 @@ def gated_update(x, P, z, idx, R, angles, gate):
     for a in range(m):
         for b in range(m):
             S[a, b] = PHt[idx[a], b] + R[a, b]
-    Si = np.linalg.inv(S)
+    Si = _inverse_small(S)
     nis = 0.0
     for a in range(m):
         for b in range(m):
@@ -147,3 +184,24 @@ def predict_and_update(x, P, t0, t1, tau, max_step, accel_psd, p, z, idx, R, ang
         x, P = predict(x, P, tau, dt, accel_psd, p)
         now += dt
     return gated_update(x, P, z, idx, R, angles, gate)
+
+
+def pack_sensor(idx: np.ndarray, R: np.ndarray, angles: np.ndarray, gate: float) -> np.ndarray:
+    """One sensor's update constants in one float array for :func:`predict_and_update_packed`:
+    [gate, m, idx (m), angle flags (m), R (m × m, row-major)]."""
+    m = len(idx)
+    return np.concatenate(([gate, float(m)], np.asarray(idx, dtype=np.float64), np.asarray(angles, dtype=np.float64), np.asarray(R, dtype=np.float64).ravel()))
+
+
+@njit(cache=True)
+def predict_and_update_packed(x, P, t0, t1, tau, settings, p, sensor, z):
+    """:func:`predict_and_update` with its constants packed (numba's dispatch costs ~0.3 µs
+    per argument): ``settings`` = [max_step, accel_psd (6)], ``sensor`` from :func:`pack_sensor`."""
+    m = int(sensor[1])
+    idx = np.empty(m, dtype=np.int64)
+    angles = np.empty(m, dtype=np.bool_)
+    for a in range(m):
+        idx[a] = int(sensor[2 + a])
+        angles[a] = sensor[2 + m + a] != 0.0
+    R = sensor[2 + 2 * m : 2 + 2 * m + m * m].copy().reshape((m, m))
+    return predict_and_update(x, P, t0, t1, tau, settings[0], settings[1:7], p, z, idx, R, angles, sensor[0])

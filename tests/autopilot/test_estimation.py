@@ -329,13 +329,13 @@ def test_out_of_order_and_duplicate_samples_never_predict_with_nonpositive_dt(mo
         output_steps.extend(np.asarray(ends) - np.asarray(starts))
         return predict_state(x, starts, ends, taus, max_step, p)
 
-    predict_and_update = kernels.predict_and_update
+    predict_and_update = kernels.predict_and_update_packed
 
     def recording_predict_and_update(x, P, t0, t1, *rest):  # the compiled one-sample fast path
         dts.append(t1 - t0)
         return predict_and_update(x, P, t0, t1, *rest)
 
-    monkeypatch.setattr(kernels, "predict_and_update", recording_predict_and_update)
+    monkeypatch.setattr(kernels, "predict_and_update_packed", recording_predict_and_update)
     monkeypatch.setattr(kernels, "transition_and_half", recording_transition)
     monkeypatch.setattr(kernels, "predict", recording_predict)
     monkeypatch.setattr(kernels, "predict_state", recording_predict_state)
