@@ -32,15 +32,8 @@ def linearise(x, tau, p):
 
 
 @njit(cache=True)
-def transition(x, tau, dt, p):
-    """F ≈ exp(A dt) to second order: I + A dt + (A dt)² / 2, with A from :func:`linearise`."""
-    F, _ = transition_and_half(x, tau, dt, p)
-    return F
-
-
-@njit(cache=True)
 def transition_and_half(x, tau, dt, p):
-    """(F over dt, F over dt/2), both to second order in A dt."""
+    """(F over dt, F over dt/2), each exp(A t) to second order: I + A t + (A t)² / 2."""
     Ad = linearise(x, tau, p) * dt
     Ad2 = Ad @ Ad
     F = np.eye(12) + Ad + 0.5 * Ad2
