@@ -19,16 +19,10 @@ from typing import Callable
 
 import numpy as np
 
-from autopilot.allocation import ThrusterLayout, build_allocator
-from autopilot.allocation.commands import CommandCodec
 from autopilot.control import VehicleState
-from autopilot.estimation import NavigationFilter
 from autopilot.model.kinematics import ssa_array
-from autopilot.model.vehicle import VehicleModel
-from sitl.plant import Plant
 from sitl.scenario import Scenario
-from sitl.sensors import SensorSuite
-from sitl.thrusters import ThrusterBank
+from sitl.vehicle_sim import SimulatedVehicle, build_autopilot
 
 #: progress(law_name, fraction_done in [0, 1])
 Progress = Callable[[str, float], None]
@@ -92,160 +86,113 @@ class RunResult:
         return self.tau_body if self.tau_applied is None else self.tau_applied
 
 
-class _ThrusterChain:
-    """Allocator → command codec → the plant's thrusters, for one run."""
+class _Recorder:
+    """Per-step arrays of one run."""
 
-    def __init__(self, scenario: Scenario, steps: int):
-        layout = ThrusterLayout.from_specs(scenario.vehicle.thrusters)
-        self.allocator = build_allocator(scenario.actuators.allocator, layout, scenario.control.axes)
-        self.codec = CommandCodec(layout, slew_rate_n_per_s=scenario.actuators.slew_rate_n_per_s)
-        self.bank = ThrusterBank(layout)
-        self.memory = self.codec.initial_memory()
-        self.layout = layout
-        n = layout.n
-        self.commanded = np.empty((steps + 1, n))
-        self.pwm = np.empty((steps + 1, n))
-        self.thrust = np.empty((steps + 1, n))
-        self.saturated = np.zeros((steps + 1, n), dtype=bool)
-
-    def apply(self, k: int, tau: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        """(the wrench the plant's thrusters make, the wrench the autopilot commanded)."""
-        allocation = self.allocator.allocate(tau)
-        commands, self.memory = self.codec.encode(allocation.forces_n, dt, self.memory)
-        self.commanded[k] = commands.forces_n
-        self.pwm[k] = commands.pwm_us
-        self.thrust[k] = self.bank.thrust_n
-        self.saturated[k] = allocation.saturated
-        return self.bank.step(commands.pwm_us, dt), self.layout.B @ commands.forces_n
-
-    def record(self) -> ThrusterRecord:
-        return ThrusterRecord(
-            self.layout.names, self.commanded, self.pwm, self.thrust, self.saturated, self.layout.f_min, self.layout.f_max
-        )
+    def __init__(self, steps: int, layout, estimating: bool):
+        n = steps + 1
+        self.t = np.empty(n)
+        self.eta = np.empty((n, 6))
+        self.nu = np.empty((n, 6))
+        self.eta_d = np.empty((n, 6))
+        self.eta_dot_d = np.empty((n, 6))
+        self.tau = np.empty((n, 6))
+        self.applied = np.empty((n, 6)) if layout is not None else None
+        if layout is not None:
+            m = layout.n
+            self.commanded = np.empty((n, m))
+            self.pwm = np.empty((n, m))
+            self.thrust = np.empty((n, m))
+            self.saturated = np.zeros((n, m), dtype=bool)
+        if estimating:
+            self.est_eta = np.empty((n, 6))
+            self.est_nu = np.empty((n, 6))
+            self.P_diag = np.empty((n, 12))
+            self.nees = np.empty(n)
+            self.health = np.empty(n, dtype=np.int8)
 
 
-class _Estimation:
-    """The plant's sensors feeding the navigation filter, for one run."""
-
-    def __init__(self, scenario: Scenario, steps: int):
-        spec = scenario.estimation
-        config = spec.filter
-        self.filter_model = VehicleModel(scenario.vehicle, scenario.control.model_fidelity)
-        x_true = np.concatenate((scenario.initial_eta, scenario.initial_nu))
-        rng = np.random.default_rng(spec.seed + 7919)
-        x0 = x_true + (config.initial_sigma * rng.standard_normal(12) if spec.initial_error else 0.0)
-        self.filter = NavigationFilter(self.filter_model, config, t0=0.0, x0=x0)
-        self.suite = SensorSuite(
-            spec.sensors,
-            seed=spec.seed,
-            water_density_kg_m3=config.water_density_kg_m3,
-            surface_pressure_pa=config.surface_pressure_pa,
-        )
-        self.eta = np.empty((steps + 1, 6))
-        self.nu = np.empty((steps + 1, 6))
-        self.P_diag = np.empty((steps + 1, 12))
-        self.nees = np.empty(steps + 1)
-        self.health = np.empty(steps + 1, dtype=np.int8)
-
-    def estimate(self, k: int, t: float, eta: np.ndarray, nu: np.ndarray, truth: np.ndarray, dt: float) -> VehicleState:
-        """The estimate for step k; ``truth`` (N + 1, 12) holds the true states so far."""
-        self.suite.measure(t, eta, nu)
-        for sample in self.suite.deliver(t):
-            self.filter.push(sample)
-        est = self.filter.advance(t)
-        self.eta[k], self.nu[k] = est.eta_ned, est.nu_body
-        self.P_diag[k] = np.diag(est.P)
-        # NEES where the covariance belongs: at the horizon, against the truth of that step
-        j = int(round(est.horizon_t / dt))
-        error = est.horizon_x - truth[min(j, k)]
-        error[3:6] = ssa_array(error[3:6])
-        try:
-            self.nees[k] = float(error @ np.linalg.solve(est.P, error))
-        except np.linalg.LinAlgError:
-            self.nees[k] = np.nan
-        self.health[k] = int(est.health)
-        return VehicleState(est.eta_ned, est.nu_body)
-
-    def applied(self, t: float, tau: np.ndarray) -> None:
-        self.filter.set_input(t, tau)
-
-    def record(self) -> EstimationRecord:
-        counters = self.filter.report()
-        nis = {name: np.array(c.nis) for name, c in self.filter.counters.items()}
-        return EstimationRecord(self.eta, self.nu, self.P_diag, self.nees, self.health, counters, nis)
+def nees_at_horizon(estimate, truth: np.ndarray, k: int, dt: float) -> float:
+    """NEES where the covariance belongs: at the filter's horizon, against the truth of that
+    step (``truth`` (N + 1, 12) holds the true states up to step k)."""
+    j = int(round(estimate.horizon_t / dt))
+    error = estimate.horizon_x - truth[min(j, k)]
+    error[3:6] = ssa_array(error[3:6])
+    try:
+        return float(error @ np.linalg.solve(estimate.P, error))
+    except np.linalg.LinAlgError:
+        return float("nan")
 
 
 def run_closed_loop(scenario: Scenario, law_name: str, *, progress: Progress | None = None) -> RunResult:
     """Fly ``law_name`` on ``scenario`` from its initial state for its duration."""
-    law = scenario.law(law_name)
-    plant = Plant(
-        scenario.plant_model(),
-        scenario.step_s,
-        eta0=scenario.initial_eta,
-        nu0=scenario.initial_nu,
-        current=scenario.current(),
-    )
-    reference = scenario.reference
+    vehicle = SimulatedVehicle(scenario)
+    autopilot = build_autopilot(scenario, law_name)
     n = scenario.steps
     dt = scenario.step_s
-    chain = _ThrusterChain(scenario, n) if scenario.actuators.mode == "thrusters" else None
-    estimation = _Estimation(scenario, n) if scenario.estimation.mode == "ekf" else None
+    layout = vehicle.layout
+    estimating = autopilot.navigation is not None
+    rec = _Recorder(n, layout, estimating)
     truth = np.empty((n + 1, 12))
-    disturbance = scenario.estimation.disturbance_psd
-    disturbance_rng = np.random.default_rng(scenario.estimation.seed + 104729)
-    M = plant.model.M
-    t = np.empty(n + 1)
-    eta = np.empty((n + 1, 6))
-    nu = np.empty((n + 1, 6))
-    eta_d = np.empty((n + 1, 6))
-    eta_dot_d = np.empty((n + 1, 6))
-    tau = np.empty((n + 1, 6))
-    applied = np.empty((n + 1, 6)) if chain is not None else None
-    memory = law.initial_memory()
     report_every = max(1, n // 100)
     started = time.perf_counter()
     for k in range(n + 1):
-        now = plant.t
-        ref = reference.sample(now)
-        pose, velocity = plant.eta_ned, plant.nu_body
+        now = vehicle.t
+        pose, velocity = vehicle.eta_ned, vehicle.nu_body
         truth[k, 0:6], truth[k, 6:12] = pose, velocity
-        state = VehicleState(pose, velocity) if estimation is None else estimation.estimate(k, now, pose, velocity, truth, dt)
-        out = law.compute(now, state, ref, memory)
-        memory = out.memory
-        t[k] = now
-        eta[k] = pose
-        nu[k] = velocity
-        eta_d[k] = ref.eta
-        eta_dot_d[k] = ref.eta_dot
-        tau[k] = out.tau_body
-        if chain is None:
-            wrench = known = out.tau_body
+        autopilot.push(vehicle.sense())
+        out = autopilot.cycle(now, state=None if estimating else VehicleState(pose, velocity))
+        rec.t[k] = now
+        rec.eta[k] = pose
+        rec.nu[k] = velocity
+        rec.eta_d[k] = out.reference.eta
+        rec.eta_dot_d[k] = out.reference.eta_dot
+        rec.tau[k] = out.tau_body
+        if estimating:
+            est = out.estimate
+            rec.est_eta[k], rec.est_nu[k] = est.eta_ned, est.nu_body
+            rec.P_diag[k] = np.diag(est.P)
+            rec.nees[k] = nees_at_horizon(est, truth, k, dt)
+            rec.health[k] = int(est.health)
+        if layout is None:
+            wrench = vehicle.actuate(tau_body=out.tau_body)
         else:
-            wrench, known = chain.apply(k, out.tau_body, dt)
-            applied[k] = wrench
-        if estimation is not None:
-            estimation.applied(now, known)
+            rec.commanded[k] = out.commands.forces_n
+            rec.pwm[k] = out.commands.pwm_us
+            rec.thrust[k] = vehicle.bank.thrust_n
+            rec.saturated[k] = out.saturated
+            wrench = vehicle.actuate(pwm_wire_us=out.commands.pwm_us)
+            rec.applied[k] = wrench
         if k < n:
-            if disturbance is not None:  # white acceleration noise: the filter's process noise, made real
-                wrench = wrench + M @ (np.sqrt(disturbance / dt) * disturbance_rng.standard_normal(6))
-            plant.advance(wrench)
+            vehicle.advance(wrench)
         if progress is not None and k % report_every == 0:
             progress(law_name, k / n if n else 1.0)
     if progress is not None:
         progress(law_name, 1.0)
+    law, _ = autopilot.law(tuple(a for a in autopilot.axes))
     return RunResult(
         scenario=scenario.name,
         law=law_name,
         gains=law.gains(),
-        t=t,
-        eta_ned=eta,
-        nu_body=nu,
-        eta_d_ned=eta_d,
-        eta_dot_d_ned=eta_dot_d,
-        tau_body=tau,
-        tau_applied=applied,
+        t=rec.t,
+        eta_ned=rec.eta,
+        nu_body=rec.nu,
+        eta_d_ned=rec.eta_d,
+        eta_dot_d_ned=rec.eta_dot_d,
+        tau_body=rec.tau,
+        tau_applied=rec.applied,
         actuators=scenario.actuators.mode,
-        thrusters=chain.record() if chain is not None else None,
-        estimation=estimation.record() if estimation is not None else None,
+        thrusters=_thruster_record(layout, rec) if layout is not None else None,
+        estimation=_estimation_record(autopilot.navigation, rec) if estimating else None,
         wall_s=time.perf_counter() - started,
     )
+
+
+def _thruster_record(layout, rec: _Recorder) -> ThrusterRecord:
+    return ThrusterRecord(layout.names, rec.commanded, rec.pwm, rec.thrust, rec.saturated, layout.f_min, layout.f_max)
+
+
+def _estimation_record(navigation, rec: _Recorder) -> EstimationRecord:
+    counters = navigation.report()
+    nis = {name: np.array(c.nis) for name, c in navigation.counters.items()}
+    return EstimationRecord(rec.est_eta, rec.est_nu, rec.P_diag, rec.nees, rec.health, counters, nis)

@@ -70,6 +70,11 @@ from sitl.sensors import SensorModel, default_model, sensor_model_from_table
 ANGLE_AXES = {"phi", "theta", "psi"}
 
 
+#: Where the local NED frame is when a scenario does not say: Trondheimsfjorden, off NTNU's
+#: marine robotics lab (63.44 N, 10.40 E), at sea level.
+DEFAULT_ORIGIN = (63.4400, 10.4000, 0.0)
+
+
 @dataclass(frozen=True)
 class MetricsSpec:
     transient_s: float
@@ -129,6 +134,7 @@ class Scenario:
     current_table: Mapping[str, Any] | None = None
     actuators: ActuatorSpec = ActuatorSpec()
     estimation: EstimationSpec = EstimationSpec()
+    origin: tuple[float, float, float] = DEFAULT_ORIGIN  # NED origin: latitude, longitude (deg), altitude (m)
 
     @property
     def steps(self) -> int:
@@ -231,6 +237,14 @@ def scenario_from_config(raw: Mapping[str, Any], *, source: str) -> Scenario:
 
     estimation = _estimation_from_tables(top, fidelity)
 
+    org = top.table("origin", required=False)
+    origin = (
+        org.number("lat_deg", DEFAULT_ORIGIN[0], min=-89.0, max=89.0),
+        org.number("lon_deg", DEFAULT_ORIGIN[1], min=-180.0, max=180.0),
+        org.number("alt_m", DEFAULT_ORIGIN[2], min=-500.0, max=9000.0),
+    )
+    org.reject_unknown()
+
     met = top.table("metrics", required=False)
     floor = met.vector("settling_floor", n, [0.05 if a not in ANGLE_AXES else 1.0 for a in axes], min=0.0)
     floor = np.array([math.radians(f) if a in ANGLE_AXES else f for a, f in zip(axes, floor)])
@@ -258,6 +272,7 @@ def scenario_from_config(raw: Mapping[str, Any], *, source: str) -> Scenario:
         current_table=current_table,
         actuators=actuators,
         estimation=estimation,
+        origin=origin,
     )
     for law in laws:  # build each law once now, so that bad gains fail at load time
         scenario.law(law)

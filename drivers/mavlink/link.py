@@ -89,6 +89,28 @@ class UdpLink:
             return None
         return self.send_bytes(packet)
 
+    def send_many(self, messages) -> bytes | None:
+        """Pack ``messages`` into one datagram (MAVLink over UDP may carry several packets
+        in one; a lockstep frame then arrives whole and in order)."""
+        packets = []
+        for msg in messages:
+            packets.append(msg.pack(self.mav))
+            self.mav.seq = (self.mav.seq + 1) % 256
+        if self.peer is None:
+            self.counters.no_peer += 1
+            return None
+        datagram = b"".join(packets)
+        try:
+            self.sock.sendto(datagram, self.peer)
+        except OSError:
+            self.counters.send_errors += 1
+            return None
+        self.counters.sent += len(packets)
+        if self.tlog is not None:
+            for packet in packets:
+                self.tlog.write(packet)
+        return datagram
+
     def send_bytes(self, packet: bytes) -> bytes | None:
         if self.peer is None:
             self.counters.no_peer += 1

@@ -1,0 +1,205 @@
+"""``auvbridge sim``: the plant as a MAVLink peer on the HIL link.
+
+Per step it sends the lockstep frame of :mod:`drivers.mavlink.frames` (sensor messages,
+truth, and the ``HIL_SENSOR`` clock tick) in one datagram and applies the normalised
+thruster commands of the ``HIL_ACTUATOR_CONTROLS`` that answers it.
+
+- **Lockstep** (default): the plant steps once per actuator message carrying the frame's
+  time; the frame is re-sent while no answer comes (UDP may drop it), and the run stops
+  with an error after ``reply_timeout_s`` of silence. Deterministic, as fast as the CPU.
+- **Real time** (``--realtime``): steps are paced to the wall clock, the newest command is
+  held, and when commands stop for ``actuator_timeout_s`` the thrusters go to neutral.
+
+A command that is not armed drives the thrusters to neutral. The truth (and what reached
+the thrusters) is written to an ``.npz`` for the run's report.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from autopilot.errors import AuvbridgeError
+from autopilot.timebase import usec
+from drivers.mavlink.frames import AHRS_COMPONENT, FrameEncoder
+from drivers.mavlink.hil import Origin, actuator_command
+from drivers.mavlink.link import UdpLink
+from drivers.mavlink.tlog import TlogWriter
+from sitl.scenario import Scenario
+from sitl.vehicle_sim import SimulatedVehicle
+
+SIM_SYSTEM_ID = 1
+
+
+class SimError(AuvbridgeError, RuntimeError):
+    """The simulation cannot go on (no autopilot answering, a scenario the HIL link cannot carry)."""
+
+
+@dataclass
+class SimCounters:
+    frames: int = 0
+    resent: int = 0
+    commands: int = 0
+    stale_commands: int = 0
+    neutral_steps: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return dict(self.__dict__)
+
+
+@dataclass
+class SimResult:
+    steps: int
+    wall_s: float
+    counters: SimCounters
+    link: dict[str, int] = field(default_factory=dict)
+    parser: dict[str, int] = field(default_factory=dict)
+
+
+def check_hil_scenario(scenario: Scenario) -> None:
+    """The HIL link carries thruster commands and sensor messages: refuse what it cannot."""
+    if scenario.actuators.mode != "thrusters":
+        raise SimError(
+            f"scenario {scenario.name!r} has ideal actuators; the HIL link carries thruster commands "
+            "(HIL_ACTUATOR_CONTROLS): use a scenario with [actuators] mode = \"thrusters\" (e.g. seed-path1-t200)"
+        )
+    if scenario.estimation.mode != "ekf":
+        raise SimError(f"scenario {scenario.name!r} feeds the law the truth; over the HIL link the autopilot estimates ([estimation] mode = \"ekf\")")
+    kinds = [s.kind for s in scenario.estimation.sensors]
+    doubled = sorted({k for k in kinds if kinds.count(k) > 1})
+    if doubled:
+        raise SimError(f"scenario {scenario.name!r} has more than one {', '.join(doubled)} sensor; the HIL messages carry one of each")
+
+
+def origin_of(scenario: Scenario) -> Origin:
+    return Origin(*scenario.origin)
+
+
+class Simulator:
+    """One simulated vehicle on a HIL link (``endpoint``, e.g. ``udpout:127.0.0.1:14560``)."""
+
+    def __init__(self, scenario: Scenario, endpoint: str, *, tlog_path: str | Path | None = None):
+        check_hil_scenario(scenario)
+        self.scenario = scenario
+        self.vehicle = SimulatedVehicle(scenario)
+        layout = self.vehicle.layout
+        curves = [t.curve for t in layout.thrusters]
+        self.neutral = np.array([c.neutral_pwm_us for c in curves])
+        self.half_range = np.array([c.half_range_us for c in curves])
+        dvl = [s for s in scenario.estimation.sensors if s.kind == "dvl"]
+        self.encoder = FrameEncoder(origin_of(scenario), dvl_period_s=1.0 / dvl[0].rate_hz if dvl else 0.125)
+        tlog = TlogWriter(tlog_path, lambda: self.vehicle.t) if tlog_path is not None else None
+        # every HIL message comes from the sensor component (the AHRS's ATTITUDE must)
+        self.link = UdpLink(endpoint, system_id=SIM_SYSTEM_ID, component_id=AHRS_COMPONENT, tlog=tlog)
+        self.counters = SimCounters()
+        n = scenario.steps + 1
+        self.t = np.empty(n)
+        self.eta = np.empty((n, 6))
+        self.nu = np.empty((n, 6))
+        self.applied = np.empty((n, 6))
+        self.thrust = np.empty((n, layout.n))
+        self.pwm = np.empty((n, layout.n))
+        self.armed = np.zeros(n, dtype=bool)
+        self.k = 0
+
+    def _pwm(self, command) -> np.ndarray:
+        n = self.vehicle.layout.n
+        if not command.armed:
+            self.counters.neutral_steps += 1
+            return self.neutral.copy()
+        return self.neutral + command.commands_norm[:n] * self.half_range
+
+    def _frame(self) -> tuple[int, bytes]:
+        v = self.vehicle
+        t = v.t
+        samples = v.sense()
+        k = self.k
+        self.t[k], self.eta[k], self.nu[k] = t, v.eta_ned, v.nu_body
+        datagram = self.link.send_many(self.encoder.encode(t, samples, v.eta_ned, v.nu_body))
+        self.counters.frames += 1
+        return usec(t), datagram
+
+    def _apply(self, pwm: np.ndarray, armed: bool) -> None:
+        k = self.k
+        self.pwm[k] = pwm
+        self.armed[k] = armed
+        self.thrust[k] = self.vehicle.bank.thrust_n
+        wrench = self.vehicle.actuate(pwm_wire_us=pwm)
+        self.applied[k] = wrench
+        if k < self.scenario.steps:
+            self.vehicle.advance(wrench)
+        self.k += 1
+
+    def run_lockstep(self, *, reply_timeout_s: float = 10.0, resend_s: float = 0.25) -> SimResult:
+        started = time.perf_counter()
+        for _ in range(self.scenario.steps + 1):
+            frame_usec, datagram = self._frame()
+            command = None
+            silent_since = time.monotonic()
+            while command is None:
+                for msg in self.link.recv(resend_s):
+                    if msg.get_type() != "HIL_ACTUATOR_CONTROLS":
+                        continue
+                    if msg.time_usec != frame_usec:
+                        self.counters.stale_commands += 1  # an answer to an older frame
+                        continue
+                    command = actuator_command(msg)
+                if command is None:
+                    if time.monotonic() - silent_since > reply_timeout_s:
+                        raise SimError(f"no HIL_ACTUATOR_CONTROLS for the frame at t = {frame_usec / 1e6:.3f} s in {reply_timeout_s:g} s")
+                    if datagram is not None and self.link.peer is not None:
+                        self.link.send_bytes(datagram)  # the same bytes: a resend, not a new frame
+                        self.counters.resent += 1
+            self.counters.commands += 1
+            self._apply(self._pwm(command), command.armed)
+        return self._result(started)
+
+    def run_realtime(self, *, actuator_timeout_s: float = 0.5, speed: float = 1.0, clock=time.monotonic, sleep=time.sleep) -> SimResult:
+        started_wall = time.perf_counter()
+        start = clock()
+        dt = self.scenario.step_s
+        command = None
+        command_at = -float("inf")
+        for k in range(self.scenario.steps + 1):
+            due = start + k * dt / speed
+            wait = due - clock()
+            if wait > 0:
+                sleep(wait)
+            self._frame()
+            for msg in self.link.recv(0.0):
+                if msg.get_type() == "HIL_ACTUATOR_CONTROLS":
+                    command = actuator_command(msg)
+                    command_at = clock()
+                    self.counters.commands += 1
+            if command is None or clock() - command_at > actuator_timeout_s:
+                self.counters.neutral_steps += 1
+                self._apply(self.neutral.copy(), False)
+            else:
+                self._apply(self._pwm(command), command.armed)
+        return self._result(started_wall)
+
+    def _result(self, started: float) -> SimResult:
+        return SimResult(self.k, time.perf_counter() - started, self.counters, self.link.counters.as_dict(), self.link.parser.counters.as_dict())
+
+    def save_truth(self, path: str | Path) -> None:
+        k = self.k
+        layout = self.vehicle.layout
+        np.savez_compressed(
+            path,
+            t=self.t[:k],
+            eta_ned=self.eta[:k],
+            nu_body=self.nu[:k],
+            tau_applied=self.applied[:k],
+            thrust_n=self.thrust[:k],
+            pwm_us=self.pwm[:k],
+            armed=self.armed[:k],
+            names=np.array(layout.names),
+            f_min=layout.f_min,
+            f_max=layout.f_max,
+        )
+
+    def close(self) -> None:
+        self.link.close()

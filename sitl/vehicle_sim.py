@@ -1,0 +1,159 @@
+"""The two halves a scenario describes: the simulated vehicle (plant, thrusters, sensors,
+disturbance) and the autopilot that flies it.
+
+The in-process loop (:func:`sitl.runner.run_closed_loop`) joins them with function calls;
+the MAVLink SITL puts each in its own process (``auvbridge sim`` and ``auvbridge pilot``)
+and joins them with HIL messages. Both build them here, so both fly the same thing, and a
+lockstep run over MAVLink reproduces the in-process one.
+
+Per control period k at time t_k the order is fixed: :meth:`SimulatedVehicle.sense` (the
+samples that arrive by t_k) → the autopilot's cycle → :meth:`SimulatedVehicle.actuate`
+(thrusters over [t_k, t_k+1]) → :meth:`SimulatedVehicle.advance`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from autopilot.allocation import ThrusterLayout, build_allocator
+from autopilot.allocation.commands import CommandCodec
+from autopilot.control import build_law
+from autopilot.control.gains import MatchedDynamics
+from autopilot.estimation import NavigationFilter
+from autopilot.estimation.samples import Sample
+from autopilot.loop import Actuation, Autopilot, Mode
+from autopilot.model.vehicle import VehicleModel
+from autopilot.timebase import wire_time
+from sitl.plant import Plant
+from sitl.scenario import Scenario
+from sitl.sensors import SensorSuite
+from sitl.thrusters import ThrusterBank
+
+#: seeds derived from the scenario's estimation seed, one per random stream
+FILTER_SEED_OFFSET = 7919
+DISTURBANCE_SEED_OFFSET = 104729
+
+
+class SimulatedVehicle:
+    """Plant, thrusters (when the scenario flies through them), sensors (when the autopilot
+    estimates) and the white disturbance of ``[plant] disturbance_accel_psd``."""
+
+    def __init__(self, scenario: Scenario):
+        self.scenario = scenario
+        self.step_s = scenario.step_s
+        self.plant = Plant(
+            scenario.plant_model(), scenario.step_s, eta0=scenario.initial_eta, nu0=scenario.initial_nu, current=scenario.current()
+        )
+        self.layout = ThrusterLayout.from_specs(scenario.vehicle.thrusters) if scenario.actuators.mode == "thrusters" else None
+        self.bank = ThrusterBank(self.layout) if self.layout is not None else None
+        spec = scenario.estimation
+        self.suite = None
+        if spec.mode == "ekf":
+            self.suite = SensorSuite(
+                spec.sensors,
+                seed=spec.seed,
+                water_density_kg_m3=spec.filter.water_density_kg_m3,
+                surface_pressure_pa=spec.filter.surface_pressure_pa,
+            )
+        self._disturbance = spec.disturbance_psd
+        self._disturbance_rng = np.random.default_rng(spec.seed + DISTURBANCE_SEED_OFFSET)
+        self._M = self.plant.model.M
+
+    @property
+    def t(self) -> float:
+        """The plant's time in whole µs, as the HIL link carries it."""
+        return wire_time(self.plant.t)
+
+    @property
+    def eta_ned(self) -> np.ndarray:
+        return self.plant.eta_ned
+
+    @property
+    def nu_body(self) -> np.ndarray:
+        return self.plant.nu_body
+
+    def sense(self) -> list[Sample]:
+        """Measure the true state now; the samples whose delivery time has come."""
+        if self.suite is None:
+            return []
+        t = self.t
+        self.suite.measure(t, self.plant.eta_ned, self.plant.nu_body)
+        return self.suite.deliver(t)
+
+    def actuate(self, *, tau_body: np.ndarray | None = None, pwm_wire_us: np.ndarray | None = None) -> np.ndarray:
+        """The wrench on the plant over the coming step: the thrusters' mean wrench for the
+        wire commands, or ``tau_body`` as it is with ideal actuators."""
+        if self.bank is None:
+            if tau_body is None:
+                raise ValueError("ideal actuators take a wrench")
+            return np.asarray(tau_body, dtype=np.float64)
+        if pwm_wire_us is None:
+            raise ValueError("thrusters take wire commands (PWM µs)")
+        return self.bank.step(pwm_wire_us, self.step_s)
+
+    def advance(self, wrench_body: np.ndarray) -> None:
+        """One plant step under ``wrench_body`` plus the disturbance."""
+        if self._disturbance is not None:  # white acceleration noise: the filter's process noise, made real
+            wrench_body = wrench_body + self._M @ (np.sqrt(self._disturbance / self.step_s) * self._disturbance_rng.standard_normal(6))
+        self.plant.advance(wrench_body)
+
+
+def manual_authority(layout: ThrusterLayout | None) -> np.ndarray:
+    """Per body wrench component, what the thrusters give when all push one way (6,)."""
+    if layout is None:
+        return np.full(6, 50.0)
+    strength = np.minimum(layout.f_max, -layout.f_min)
+    return np.abs(layout.B) @ strength
+
+
+def build_autopilot(scenario: Scenario, law_name: str, *, mode: Mode | None = Mode.AUTO, armed: bool = True) -> Autopilot:
+    """The autopilot ``scenario`` describes, flying ``law_name``; by default armed in AUTO on
+    the scenario's reference from its first cycle (what ``compare`` flies). The filter
+    starts from the scenario's initial state, off by a seeded draw from its initial
+    covariance when ``[estimation] initial_error`` (the default)."""
+    if law_name not in scenario.control.laws:
+        raise ValueError(f"law {law_name!r} is not among the scenario's laws ({', '.join(scenario.control.laws)})")
+    control = scenario.control
+    law_model = VehicleModel(scenario.vehicle, control.model_fidelity)
+
+    def law_factory(name: str, axes: tuple[str, ...], dynamics: MatchedDynamics):
+        return build_law(name, model=law_model, axes=axes, dynamics=dynamics, overrides=dict(control.overrides.get(name, {})))
+
+    navigation = None
+    spec = scenario.estimation
+    if spec.mode == "ekf":
+        config = spec.filter
+        x_true = np.concatenate((scenario.initial_eta, scenario.initial_nu))
+        rng = np.random.default_rng(spec.seed + FILTER_SEED_OFFSET)
+        x0 = x_true + (config.initial_sigma * rng.standard_normal(12) if spec.initial_error else 0.0)
+        navigation = NavigationFilter(VehicleModel(scenario.vehicle, control.model_fidelity), config, t0=0.0, x0=x0)
+    actuation = None
+    layout = None
+    if scenario.actuators.mode == "thrusters":
+        layout = ThrusterLayout.from_specs(scenario.vehicle.thrusters)
+        actuation = Actuation(
+            layout,
+            build_allocator(scenario.actuators.allocator, layout, control.axes),
+            CommandCodec(layout, slew_rate_n_per_s=scenario.actuators.slew_rate_n_per_s),
+        )
+    autopilot = Autopilot(
+        laws=control.laws,
+        law_factory=law_factory,
+        axes=control.axes,
+        dynamics=control.dynamics,
+        step_s=scenario.step_s,
+        navigation=navigation,
+        actuation=actuation,
+        trajectory=scenario.reference,
+        manual_max=manual_authority(layout),
+    )
+    autopilot.params.set("CTL_LAW", control.laws.index(law_name))
+    if mode is not None:
+        ok, why = autopilot.set_mode(mode)
+        if not ok:
+            raise ValueError(why)
+    if armed:
+        ok, why = autopilot.arm()
+        if not ok:
+            raise ValueError(why)
+    return autopilot
