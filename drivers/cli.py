@@ -25,6 +25,11 @@ examples:
   auvbridge compare seed-path1 --estimation truth           the laws fed the true state
   auvbridge consistency seed-path1 --accel-psd 0.02 0.02 0.02 0 0 0.01
                                                NEES/NIS of the filter over 30 seeded runs
+  auvbridge run seed-path1-t200 --out out/run  the MAVLink SITL: plant and autopilot as two
+                                               processes on loopback, a scripted ground station
+  auvbridge pilot seed-path1-t200 --gcs udpout:127.0.0.1:14550
+                                               the autopilot alone (a ground station on 14550)
+  auvbridge sim seed-path1-t200 --realtime     the plant alone, paced to the wall clock
   auvbridge list                               the vehicles and scenarios shipped in configs/
   auvbridge show-vehicle bluerov2-heavy        a vehicle's validated parameters
 
@@ -109,6 +114,82 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     for claim in seed_claims(rows):
         print(f"  [{'holds' if claim.holds else 'FAILS'}] {claim.text}: {claim.evidence}")
     print(f"simulated in {wall:.2f} s wall; report: {files['metrics_md']}")
+    return 0
+
+
+def _cmd_sim(args: argparse.Namespace) -> int:
+    from drivers.sim import Simulator
+    from sitl.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    if args.duration is not None:
+        from dataclasses import replace
+
+        scenario = replace(scenario, duration_s=args.duration)
+    sim = Simulator(scenario, args.hil, tlog_path=args.tlog)
+    try:
+        result = sim.run_realtime(speed=args.speed) if args.realtime else sim.run_lockstep(reply_timeout_s=args.reply_timeout)
+    finally:
+        if args.truth:
+            sim.save_truth(args.truth)
+        sim.close()
+    simulated = result.steps * scenario.step_s
+    print(
+        f"sim: {result.steps} steps ({simulated:g} s) in {result.wall_s:.2f} s wall: "
+        f"{simulated / result.wall_s if result.wall_s > 0 else float('inf'):.1f}x real time; {result.counters.as_dict()}; parser {result.parser}"
+    )
+    return 0
+
+
+def _cmd_pilot(args: argparse.Namespace) -> int:
+    from drivers.pilot import Pilot, install_signal_handlers
+    from sitl.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    law = args.law or scenario.control.laws[0]
+    pilot = Pilot(scenario, law, hil=args.hil, gcs=args.gcs, params_path=args.params, hil_tlog=args.hil_tlog, gcs_tlog=args.gcs_tlog)
+    install_signal_handlers(pilot)
+    print(f"pilot: {scenario.name}, law {law}; HIL {args.hil}, GCS {args.gcs}", flush=True)
+    try:
+        pilot.serve(duration_s=args.duration)
+    finally:
+        if args.record:
+            pilot.save(args.record)
+        counters = pilot.counters()
+        pilot.close()
+    import numpy as np
+
+    cycles = np.asarray(pilot.cycle_s) * 1e6
+    if cycles.size:
+        print(f"pilot: {pilot.cycles} cycles, median {np.median(cycles):.1f} us, p99 {np.percentile(cycles, 99):.1f} us")
+    print(f"pilot: counters {counters}", flush=True)
+    return 0
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from sitl.metrics import actuator_metrics, estimation_metrics
+    from sitl.report import all_rows, summary_lines, write_report
+    from drivers.run import run_two_process
+    from sitl.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    law = args.law or scenario.control.laws[0]
+    out_dir = Path(args.out) if args.out else Path("out") / f"run-{scenario.name}-{datetime.now(timezone.utc):%Y%m%dT%H%M%SZ}"
+    print(f"run: {scenario.name} ({scenario.duration_s:g} s, step {scenario.step_s:g} s), law {law}, two processes over UDP MAVLink", flush=True)
+    run = run_two_process(args.scenario, scenario, law, out_dir)
+    files = write_report(scenario, [run.result], out_dir)
+    print("\n".join(summary_lines(all_rows(scenario, [run.result]))))
+    est = estimation_metrics(run.result)
+    if est is not None:
+        print(f"  estimate RMS error x {est.rms[0]:.3g} m, y {est.rms[1]:.3g} m, z {est.rms[2]:.3g} m, psi {est.rms[5]:.3g} deg")
+    act = actuator_metrics(run.result)
+    if act is not None:
+        print(f"  a thruster at a limit {act.saturation_share:.1%} of the time; peak thrust {act.peak_thrust_n:.1f} N")
+    for line in run.pilot_output.strip().splitlines()[-3:] + run.sim_output.strip().splitlines()[-1:]:
+        print(f"  {line}")
+    print(f"simulated {scenario.duration_s:g} s in {run.result.wall_s:.2f} s wall ({scenario.duration_s / run.result.wall_s:.1f}x real time)")
+    print(f"report: {files['metrics_md']}")
+    print(f"logs: {run.files['hil_tlog']} (HIL link), {run.files['gcs_tlog']} (GCS link)")
     return 0
 
 
@@ -227,6 +308,51 @@ def build_parser() -> argparse.ArgumentParser:
     cons.add_argument("--times", type=float, nargs="+", default=[4.0, 8.0, 12.0], help="fixed times for the NEES test")
     cons.add_argument("--accel-psd", type=float, nargs=6, metavar="Q", help="the filter's (and plant's) accel_psd")
     cons.set_defaults(func=_cmd_consistency)
+
+    sim = sub.add_parser(
+        "sim",
+        help="the plant as a MAVLink HIL peer (lockstep, or --realtime)",
+        description="Simulate a scenario's vehicle and speak the standard HIL messages to an autopilot: "
+        "HIL_SENSOR, HIL_GPS, VISION_POSITION_DELTA/ESTIMATE, ATTITUDE (AHRS) and HIL_STATE_QUATERNION out, "
+        "HIL_ACTUATOR_CONTROLS in.",
+    )
+    sim.add_argument("scenario")
+    sim.add_argument("--hil", default="udpout:127.0.0.1:14560", help="HIL link endpoint (default udpout:127.0.0.1:14560)")
+    sim.add_argument("--realtime", action="store_true", help="pace to the wall clock; neutral thrust when commands stop")
+    sim.add_argument("--speed", type=float, default=1.0, help="with --realtime: simulated seconds per wall second")
+    sim.add_argument("--duration", type=float, help="override the scenario's duration (s)")
+    sim.add_argument("--truth", metavar="NPZ", help="write the true state here at the end")
+    sim.add_argument("--tlog", metavar="FILE", help="tlog of the HIL link as the simulator sees it")
+    sim.add_argument("--reply-timeout", type=float, default=10.0, help="lockstep: give up after this long without an answer (s)")
+    sim.set_defaults(func=_cmd_sim)
+
+    pilot = sub.add_parser(
+        "pilot",
+        help="the autopilot: HIL link to the plant, GCS link to a ground station",
+        description="Run the autopilot (estimator, law, allocator) on a HIL link and be a MAVLink vehicle "
+        "(ArduSub modes, parameters, missions, failsafes) on a GCS link.",
+    )
+    pilot.add_argument("scenario")
+    pilot.add_argument("--law", help="control law (default: the scenario's first); also the CTL_LAW parameter")
+    pilot.add_argument("--hil", default="udpin:127.0.0.1:14560", help="HIL link endpoint (default udpin:127.0.0.1:14560)")
+    pilot.add_argument("--gcs", default="udpout:127.0.0.1:14550", help="GCS link endpoint (default udpout:127.0.0.1:14550, where QGroundControl listens)")
+    pilot.add_argument("--params", metavar="FILE", help="parameter file (.parm), loaded at start and written on every change")
+    pilot.add_argument("--record", metavar="NPZ", help="write the autopilot's record here at exit")
+    pilot.add_argument("--hil-tlog", metavar="FILE")
+    pilot.add_argument("--gcs-tlog", metavar="FILE")
+    pilot.add_argument("--duration", type=float, help="stop after this many wall seconds")
+    pilot.set_defaults(func=_cmd_pilot)
+
+    run = sub.add_parser(
+        "run",
+        help="the MAVLink SITL: sim and pilot as two processes, a scripted ground station, a report",
+        description="Start the autopilot and the plant as two processes on loopback, arm and fly the scenario "
+        "in AUTO from a scripted ground station, and write the report (as compare) and tlogs of both links.",
+    )
+    run.add_argument("scenario")
+    run.add_argument("--law", help="control law (default: the scenario's first)")
+    run.add_argument("--out", metavar="DIR", help="output folder (default: a new folder under out/)")
+    run.set_defaults(func=_cmd_run)
 
     lst = sub.add_parser("list", help="list the vehicles and scenarios in configs/")
     lst.set_defaults(func=_cmd_list)

@@ -135,6 +135,8 @@ class Scenario:
     actuators: ActuatorSpec = ActuatorSpec()
     estimation: EstimationSpec = EstimationSpec()
     origin: tuple[float, float, float] = DEFAULT_ORIGIN  # NED origin: latitude, longitude (deg), altitude (m)
+    mission: tuple[tuple[float, float, float], ...] = ()  # waypoints (NED, m) a ground station uploads
+    mission_hold_s: float = 0.0
 
     @property
     def steps(self) -> int:
@@ -245,6 +247,17 @@ def scenario_from_config(raw: Mapping[str, Any], *, source: str) -> Scenario:
     )
     org.reject_unknown()
 
+    mis = top.table("mission", required=False)
+    mission = []
+    for i, wp in enumerate(mis._get("waypoints", [])):
+        if not (isinstance(wp, list) and len(wp) == 3 and all(isinstance(v, (int, float)) and math.isfinite(v) for v in wp)):
+            raise mis.error(f"waypoints[{i}]", "must be [north_m, east_m, down_m]")
+        if wp[2] < 0:
+            raise mis.error(f"waypoints[{i}]", "down_m must be >= 0 (at or below the surface)")
+        mission.append((float(wp[0]), float(wp[1]), float(wp[2])))
+    mission_hold = mis.number("hold_s", 0.0, min=0.0, max=3600.0)
+    mis.reject_unknown()
+
     met = top.table("metrics", required=False)
     floor = met.vector("settling_floor", n, [0.05 if a not in ANGLE_AXES else 1.0 for a in axes], min=0.0)
     floor = np.array([math.radians(f) if a in ANGLE_AXES else f for a, f in zip(axes, floor)])
@@ -273,6 +286,8 @@ def scenario_from_config(raw: Mapping[str, Any], *, source: str) -> Scenario:
         actuators=actuators,
         estimation=estimation,
         origin=origin,
+        mission=tuple(mission),
+        mission_hold_s=mission_hold,
     )
     for law in laws:  # build each law once now, so that bad gains fail at load time
         scenario.law(law)

@@ -153,7 +153,14 @@ class NavigationFilter:
         self._newest = float(t0)  # the newest time the filter was advanced to
         self._queue: list[tuple[float, int, Sample, np.ndarray]] = []
         self._seq = 0
-        self._inputs: list[tuple[float, np.ndarray]] = [(float(t0), np.zeros(6))]
+        # the wrenches applied, from the horizon on: times (s) and wrenches in [_in_lo, _in_hi)
+        self._in_t = np.empty(256)
+        self._in_tau = np.empty((256, 6))
+        self._in_t[0], self._in_tau[0] = float(t0), 0.0
+        self._in_lo, self._in_hi = 0, 1
+        # the output prediction last made, carried forward while no fusion changes the past
+        self._out_t: float | None = None
+        self._out_x = np.zeros(12)
         self.counters: dict[str, SensorCounters] = {s.name: SensorCounters() for s in config.sensors}
         self._last_seen: dict[str, float] = {s.name: float(t0) for s in config.sensors}
         self._accel_psd = np.asarray(config.accel_psd, dtype=np.float64)
@@ -191,12 +198,29 @@ class NavigationFilter:
         tau = np.asarray(tau_body, dtype=np.float64)
         if tau.shape != (6,) or not math.isfinite(tau.sum()):
             raise EstimatorError(f"the applied wrench must be 6 finite numbers, got {tau_body!r}")
-        if t < self._inputs[-1][0]:
-            raise EstimatorError(f"inputs must come in time order: {t} after {self._inputs[-1][0]}")
-        if t == self._inputs[-1][0]:
-            self._inputs[-1] = (t, tau)
-        else:
-            self._inputs.append((t, tau))
+        last = self._in_t[self._in_hi - 1]
+        if t < last:
+            raise EstimatorError(f"inputs must come in time order: {t} after {last}")
+        if self._out_t is not None and t < self._out_t:
+            self._out_t = None  # the output prediction used the old input over [t, out_t]
+        if t == last:
+            self._in_tau[self._in_hi - 1] = tau
+            return
+        if self._in_hi == self._in_t.shape[0]:
+            self._compact_inputs()
+        self._in_t[self._in_hi] = t
+        self._in_tau[self._in_hi] = tau
+        self._in_hi += 1
+
+    def _compact_inputs(self) -> None:
+        lo, hi = self._in_lo, self._in_hi
+        n = hi - lo
+        cap = self._in_t.shape[0]
+        if n > cap // 2:  # mostly live: grow
+            cap *= 2
+        t_new, tau_new = np.empty(cap), np.empty((cap, 6))
+        t_new[:n], tau_new[:n] = self._in_t[lo:hi], self._in_tau[lo:hi]
+        self._in_t, self._in_tau, self._in_lo, self._in_hi = t_new, tau_new, 0, n
 
     def push(self, sample: Sample) -> str:
         """Queue a sample for fusion; returns ``"queued"`` or why it was refused."""
@@ -271,20 +295,19 @@ class NavigationFilter:
 
     def _segments(self, t0: float, t1: float) -> list[tuple[float, float, np.ndarray]]:
         """(start, end, tau) pieces of [t0, t1] with the recorded inputs."""
-        inputs = self._inputs
-        if len(inputs) == 1:
-            return [(t0, t1, inputs[0][1])] if t1 > t0 else []
+        times = self._in_t
+        lo, hi = self._in_lo, self._in_hi
         # the input in force at t0 is the last one that starts at or before it
-        i = max(0, bisect.bisect_right(inputs, t0, key=lambda item: item[0]) - 1)
+        i = max(lo, bisect.bisect_right(times, t0, lo, hi) - 1)
         out = []
-        while i < len(inputs):
-            t_i, tau = inputs[i]
+        while i < hi:
+            t_i = times[i]
             if t_i >= t1:
                 break
-            t_next = inputs[i + 1][0] if i + 1 < len(inputs) else math.inf
+            t_next = times[i + 1] if i + 1 < hi else math.inf
             start, end = max(t0, t_i), min(t1, t_next)
             if end > start:
-                out.append((start, end, tau))
+                out.append((start, end, self._in_tau[i]))
             i += 1
         return out
 
@@ -308,21 +331,24 @@ class NavigationFilter:
         self._t = t
 
     def _output_prediction(self, t: float) -> np.ndarray:
-        segments = list(self._segments(self._t, t))
-        if not segments:
-            return self._ekf.x.copy()
-        starts = np.array([s[0] for s in segments])
-        ends = np.array([s[1] for s in segments])
-        taus = np.array([s[2] for s in segments])
-        return kernels.predict_state(self._ekf.x, starts, ends, taus, self.config.predict_step_s, self._packed)
+        """The state at ``t`` predicted from the horizon. While no fusion has changed the
+        horizon's past, the last prediction carried forward is the same prediction (the
+        horizon moved along the same RK4 steps), at a fraction of the cost."""
+        if self._out_t is not None and self._out_t <= t:
+            start, x = self._out_t, self._out_x
+        else:
+            start, x = self._t, self._ekf.x
+        out = kernels.predict_over_inputs(
+            x, self._in_t, self._in_tau, self._in_lo, self._in_hi, start, t, self.config.predict_step_s, self._packed
+        )
+        self._out_t, self._out_x = t, out
+        return out.copy()
 
     def _prune_inputs(self) -> None:
-        inputs = self._inputs
-        keep = 0
-        while keep + 1 < len(inputs) and inputs[keep + 1][0] <= self._t:
-            keep += 1
-        if keep:
-            del inputs[:keep]
+        lo, hi = self._in_lo, self._in_hi
+        while lo + 1 < hi and self._in_t[lo + 1] <= self._t:
+            lo += 1
+        self._in_lo = lo
 
     # ----------------------------------------------------------------------------------
     # measurements
@@ -365,6 +391,7 @@ class NavigationFilter:
 
     def _predict_and_fuse(self, t_s: float, sample: Sample, z: np.ndarray) -> None:
         spec = self.config.by_name[sample.sensor]
+        self._out_t = None  # the horizon's past changes: predict the output afresh
         if self._compiled and spec.kind != "gps" and t_s > self._t:
             segments = self._segments(self._t, t_s)
             if len(segments) == 1:  # one held wrench: predict and update in one compiled call

@@ -80,6 +80,30 @@ def predict_state(x, starts, ends, taus, max_step, p):
 
 
 @njit(cache=True)
+def predict_over_inputs(x, in_t, in_tau, lo, hi, t0, t1, max_step, p):
+    """x carried from t0 to t1 under the recorded inputs (in_t[i], in_tau[i]) for i in
+    [lo, hi), each held until the next, in RK4 steps of at most ``max_step`` that end at
+    every input change (the steps the horizon's prediction takes too)."""
+    zero_current = np.zeros(3)
+    out = x.copy()
+    i = lo
+    while i + 1 < hi and in_t[i + 1] <= t0:
+        i += 1
+    now = t0
+    while i < hi and t1 - now > 1e-12:
+        end = t1
+        if i + 1 < hi and in_t[i + 1] < t1:
+            end = in_t[i + 1]
+        while end - now > 1e-12:
+            dt = min(max_step, end - now)
+            out = rk4_vehicle_step(out, in_tau[i], zero_current, dt, p)
+            now += dt
+        now = end
+        i += 1
+    return out
+
+
+@njit(cache=True)
 def predict(x, P, tau, dt, accel_psd, p):
     """One EKF prediction over dt: (RK4 of the model, F P Fᵀ + Q), P kept symmetric."""
     F, F_half = transition_and_half(x, tau, dt, p)

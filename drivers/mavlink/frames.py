@@ -73,10 +73,9 @@ def hil_state_quaternion(t_s: float, eta_ned: np.ndarray, nu_body: np.ndarray, o
         cm(v_ned[0]),
         cm(v_ned[1]),
         cm(v_ned[2]),
+        0,  # airspeeds: none under water
         0,
-        0,
-        0,
-        0,
+        0,  # accelerations (mG): not simulated
         0,
         0,
     )

@@ -1,0 +1,233 @@
+"""``auvbridge pilot``: the autopilot process of the MAVLink SITL (or of a vehicle whose
+plant speaks HIL).
+
+Two links: the **HIL link** to the plant (sensor frames in, ``HIL_ACTUATOR_CONTROLS``
+out; control time from the frames, never the wall clock) and the **GCS link**, where it is
+a MAVLink vehicle (:class:`~drivers.mavlink.gcs.GroundStationServer`), timed on the wall
+clock. One thread, one ``select`` over both sockets: each closed HIL frame runs one cycle
+of the :class:`~autopilot.loop.Autopilot` and is answered at once; ground-station messages
+and telemetry are served in between.
+
+The HIL link's tlog is stamped with control time, so two lockstep runs write identical
+ones; the GCS link's with the wall clock (Unix µs), as MAVProxy and QGroundControl write.
+What the autopilot did each period goes to an ``.npz`` record at exit.
+"""
+
+from __future__ import annotations
+
+import os
+import select
+import signal
+import time
+from pathlib import Path
+
+import numpy as np
+
+from autopilot.loop import Autopilot, Mode
+from drivers.mavlink.frames import FrameDecoder
+from drivers.mavlink.gcs import GroundStationServer, statustext
+from drivers.mavlink.hil import Origin, hil_actuator_controls
+from drivers.mavlink.link import UdpLink
+from drivers.mavlink.protocol import dialect
+from drivers.mavlink.tlog import TlogWriter
+from sitl.scenario import Scenario
+from sitl.vehicle_sim import build_autopilot
+
+VEHICLE_SYSTEM_ID = 1
+#: the HIL_SENSOR fields, dated by their sensors' delays
+HIL_SENSOR_KINDS = ("pressure", "gyro", "imu")
+
+
+class _Record:
+    """Per control period: what the autopilot estimated, wanted and commanded."""
+
+    def __init__(self, n_thrusters: int):
+        self.rows: dict[str, list] = {k: [] for k in ("t", "eta", "nu", "eta_d", "eta_dot_d", "tau", "tau_commanded", "forces", "pwm", "saturated",
+                                                      "health", "mode", "armed", "horizon_t", "horizon_x", "P")}
+        self.n = n_thrusters
+
+    def add(self, out) -> None:
+        r = self.rows
+        est = out.estimate
+        r["t"].append(out.t)
+        r["eta"].append(np.array(out.state.eta_ned))
+        r["nu"].append(np.array(out.state.nu_body))
+        r["eta_d"].append(out.reference.eta)
+        r["eta_dot_d"].append(out.reference.eta_dot)
+        r["tau"].append(out.tau_body)
+        r["tau_commanded"].append(out.tau_commanded)
+        r["forces"].append(out.commands.forces_n)
+        r["pwm"].append(out.commands.pwm_us)
+        r["saturated"].append(out.saturated)
+        r["health"].append(int(est.health))
+        r["mode"].append(int(out.mode))
+        r["armed"].append(out.armed)
+        r["horizon_t"].append(est.horizon_t)
+        r["horizon_x"].append(est.horizon_x)
+        r["P"].append(est.P)
+
+    def save(self, path: str | Path, extra: dict) -> None:
+        arrays = {k: np.array(v) for k, v in self.rows.items()}
+        np.savez_compressed(path, **arrays, **extra)
+
+
+def sensor_delays(scenario: Scenario) -> dict[str, float]:
+    """The HIL_SENSOR fields' delays by kind: the scenario's sensor latencies (on a real
+    vehicle, the measured ones)."""
+    return {s.kind: s.latency_s for s in scenario.estimation.sensors if s.kind in HIL_SENSOR_KINDS}
+
+
+class Pilot:
+    def __init__(
+        self,
+        scenario: Scenario,
+        law: str,
+        *,
+        hil: str,
+        gcs: str | None,
+        params_path: str | Path | None = None,
+        hil_tlog: str | Path | None = None,
+        gcs_tlog: str | Path | None = None,
+        clock=time.monotonic,
+        log=print,
+    ):
+        self.scenario = scenario
+        self.clock = clock
+        self.log = log
+        self.autopilot: Autopilot = build_autopilot(scenario, law, mode=Mode.MANUAL, armed=False)
+        self.origin = Origin(*scenario.origin)
+        nav = self.autopilot.navigation
+        names: dict[str, str] = {}
+        for spec in nav.config.sensors:
+            names.setdefault(spec.kind, spec.name)
+        self.decoder = FrameDecoder(self.origin, names, sensor_delays(scenario))
+        self._t_control = 0.0
+        hil_log = TlogWriter(hil_tlog, lambda: self._t_control) if hil_tlog else None
+        self.hil = UdpLink(hil, system_id=VEHICLE_SYSTEM_ID, component_id=dialect.MAV_COMP_ID_AUTOPILOT1, tlog=hil_log)
+        self.params_path = Path(params_path) if params_path else None
+        self._startup_problems: list[str] = []
+        if self.params_path is not None and self.params_path.exists():
+            self._startup_problems = self.autopilot.params.load_text(self.params_path.read_text(), source=str(self.params_path))
+        self.server = GroundStationServer(self.autopilot, self.origin, system_id=VEHICLE_SYSTEM_ID, store_params=self._store_params)
+        self.gcs = None
+        if gcs:
+            gcs_log = TlogWriter(gcs_tlog, time.time) if gcs_tlog else None
+            self.gcs = UdpLink(gcs, system_id=VEHICLE_SYSTEM_ID, component_id=dialect.MAV_COMP_ID_AUTOPILOT1, tlog=gcs_log)
+        self.record = _Record(self.autopilot.actuation.layout.n)
+        self.cycles = 0
+        self.cycle_s: list[float] = []
+        self._stop = False
+        self._mission_index = -1
+
+    # ----------------------------------------------------------------------------------
+
+    def _store_params(self, text: str) -> None:
+        if self.params_path is None:
+            return
+        tmp = self.params_path.with_suffix(self.params_path.suffix + ".tmp")
+        tmp.write_text(text)
+        os.replace(tmp, self.params_path)  # atomic: a crash leaves the old file or the new one
+
+    def stop(self, *_args) -> None:
+        self._stop = True
+
+    def _send_gcs(self, messages) -> None:
+        if self.gcs is None:
+            return
+        for msg in messages:
+            self.gcs.send(msg)
+
+    def _on_hil(self, now: float) -> None:
+        for msg in self.hil.recv(0.0):
+            samples, tick = self.decoder.decode(msg)
+            if samples:
+                self.autopilot.push(samples)
+            if tick is None:
+                continue
+            started = time.perf_counter()
+            self._t_control = tick
+            out = self.autopilot.cycle(tick, link_t=now)
+            self.hil.send(hil_actuator_controls(tick, out.commands.normalised, armed=out.armed, lockstep=True))
+            self.cycle_s.append(time.perf_counter() - started)
+            self.cycles += 1
+            self.record.add(out)
+            replies = self.server.on_cycle(out)
+            if self.autopilot.mission and self.autopilot.mission_current != self._mission_index:
+                self._mission_index = self.autopilot.mission_current
+                try:
+                    self.server.missions.set_current(self.autopilot.mission[self._mission_index].seq)
+                    replies.append(self.server.missions.mission_current())
+                except ValueError:
+                    pass
+            for event in out.events:
+                self.log(f"[{event.t:9.3f}] {event.severity.name}: {event.text}")
+            self._send_gcs(replies)
+
+    def _on_gcs(self, now: float) -> None:
+        for msg in self.gcs.recv(0.0):
+            self._send_gcs(self.server.handle(msg, now))
+        # any command may have produced events (arming, modes): tell the operator now
+        pending = self.autopilot._pending
+        if pending:
+            self._send_gcs([statustext(int(e.severity), e.text) for e in pending])
+            for e in pending:
+                self.log(f"[{e.t:9.3f}] {e.severity.name}: {e.text}")
+            pending.clear()
+
+    def serve(self, *, duration_s: float | None = None) -> None:
+        """Run until :meth:`stop` (SIGINT, SIGTERM) or ``duration_s`` of wall time."""
+        ends = None if duration_s is None else self.clock() + duration_s
+        for problem in self._startup_problems:
+            self._send_gcs([statustext(dialect.MAV_SEVERITY_WARNING, problem[-50:])])
+            self.log(f"params: {problem}")
+        sockets = [self.hil.sock] + ([self.gcs.sock] if self.gcs is not None else [])
+        while not self._stop:
+            now = self.clock()
+            if ends is not None and now >= ends:
+                break
+            if self.gcs is not None:
+                self.server.load_permille = int(1000 * np.median(self.cycle_s[-100:]) / self.scenario.step_s) if self.cycle_s else 0
+                self.server.link_errors = self.gcs.parser.counters.bad + self.hil.parser.counters.bad
+                self._send_gcs(self.server.poll(now))
+            try:
+                ready, _, _ = select.select(sockets, [], [], 0.02)
+            except InterruptedError:
+                continue
+            now = self.clock()
+            if self.hil.sock in ready:
+                self._on_hil(now)
+            if self.gcs is not None and self.gcs.sock in ready:
+                self._on_gcs(now)
+
+    def save(self, path: str | Path) -> None:
+        events = self.autopilot.events
+        self.record.save(
+            path,
+            {
+                "event_t": np.array([e.t for e in events]),
+                "event_severity": np.array([int(e.severity) for e in events], dtype=np.int64),
+                "event_text": np.array([e.text for e in events]),
+                "cycle_s": np.array(self.cycle_s),
+                "law": np.array(self.autopilot.law_name),
+            },
+        )
+
+    def counters(self) -> dict[str, dict[str, int]]:
+        out = {"hil_link": self.hil.counters.as_dict(), "hil_parser": self.hil.parser.counters.as_dict(), "frames": self.decoder.counters.as_dict()}
+        if self.gcs is not None:
+            out |= {"gcs_link": self.gcs.counters.as_dict(), "gcs_parser": self.gcs.parser.counters.as_dict(), "gcs": self.server.counters.as_dict(),
+                    "params": self.server.params.counters.as_dict(), "missions": self.server.missions.counters.as_dict()}
+        return out
+
+    def close(self) -> None:
+        self.hil.close()
+        if self.gcs is not None:
+            self.gcs.close()
+
+
+def install_signal_handlers(pilot: Pilot) -> None:
+    signal.signal(signal.SIGTERM, pilot.stop)
+    signal.signal(signal.SIGINT, pilot.stop)
+
+
+__all__ = ["Pilot", "install_signal_handlers", "sensor_delays"]
