@@ -21,10 +21,11 @@ $(RUN_STAMP): pyproject.toml | $(BIN)/python
 
 $(TEST_STAMP): pyproject.toml | $(BIN)/python
 	$(PIP) install -e '.[test]'
+	$(PIP) install --no-deps 'MAVProxy==1.8.75'
 	touch $@ $(RUN_STAMP)
 
 run: $(RUN_STAMP)
-	$(BIN)/auvbridge compare seed-path1 --out out/seed-path1
+	$(BIN)/auvbridge run seed-path1-t200 --law computed-torque --out out/run-seed-path1
 
 test: $(TEST_STAMP)
 	$(BIN)/python -m pytest

@@ -30,6 +30,7 @@ from drivers.mavlink.hil import Origin, hil_actuator_controls
 from drivers.mavlink.link import UdpLink
 from drivers.mavlink.protocol import dialect
 from drivers.mavlink.tlog import TlogWriter
+from drivers.sim import SIM_SYSTEM_ID
 from sitl.scenario import Scenario
 from sitl.vehicle_sim import build_autopilot
 
@@ -103,7 +104,8 @@ class Pilot:
         self.decoder = FrameDecoder(self.origin, names, sensor_delays(scenario))
         self._t_control = 0.0
         hil_log = TlogWriter(hil_tlog, lambda: self._t_control) if hil_tlog else None
-        self.hil = UdpLink(hil, system_id=VEHICLE_SYSTEM_ID, component_id=dialect.MAV_COMP_ID_AUTOPILOT1, tlog=hil_log)
+        # the plant is system 1 (it simulates this vehicle); nobody else may take the HIL link
+        self.hil = UdpLink(hil, system_id=VEHICLE_SYSTEM_ID, component_id=dialect.MAV_COMP_ID_AUTOPILOT1, tlog=hil_log, peer_system=SIM_SYSTEM_ID)
         self.params_path = Path(params_path) if params_path else None
         self._startup_problems: list[str] = []
         if self.params_path is not None and self.params_path.exists():
@@ -118,6 +120,8 @@ class Pilot:
         self.cycle_s: list[float] = []
         self._stop = False
         self._mission_index = -1
+        self._last_actuator: bytes | None = None
+        self.resent = 0
 
     # ----------------------------------------------------------------------------------
 
@@ -139,6 +143,10 @@ class Pilot:
 
     def _on_hil(self, now: float) -> None:
         for msg in self.hil.recv(0.0):
+            if msg.get_type() == "HIL_SENSOR" and msg.time_usec == self.decoder.last_tick_usec and self._last_actuator is not None:
+                self.hil.send_bytes(self._last_actuator)  # the plant re-sent a frame: our answer was lost
+                self.resent += 1
+                continue
             samples, tick = self.decoder.decode(msg)
             if samples:
                 self.autopilot.push(samples)
@@ -147,7 +155,7 @@ class Pilot:
             started = time.perf_counter()
             self._t_control = tick
             out = self.autopilot.cycle(tick, link_t=now)
-            self.hil.send(hil_actuator_controls(tick, out.commands.normalised, armed=out.armed, lockstep=True))
+            self._last_actuator = self.hil.send(hil_actuator_controls(tick, out.commands.normalised, armed=out.armed, lockstep=True))
             self.cycle_s.append(time.perf_counter() - started)
             self.cycles += 1
             self.record.add(out)

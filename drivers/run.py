@@ -21,6 +21,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -118,7 +119,19 @@ class TwoProcessRun:
     sim_output: str
 
 
-def run_two_process(scenario_arg: str, scenario: Scenario, law: str, out_dir: Path, *, timeout_s: float = 600.0, log=print) -> TwoProcessRun:
+def run_two_process(
+    scenario_arg: str,
+    scenario: Scenario,
+    law: str,
+    out_dir: Path,
+    *,
+    timeout_s: float = 600.0,
+    log=print,
+    on_running: Callable[[dict[str, tuple[str, int]]], None] | None = None,
+) -> TwoProcessRun:
+    """Fly ``law`` on ``scenario`` (``scenario_arg`` is how the processes load it) as two
+    processes; ``on_running`` is called with the pilot's addresses ({"hil": ..., "gcs": ...})
+    once the simulator has started."""
     out_dir.mkdir(parents=True, exist_ok=True)
     files = {
         "hil_tlog": out_dir / "hil.tlog",
@@ -150,6 +163,8 @@ def run_two_process(scenario_arg: str, scenario: Scenario, law: str, out_dir: Pa
         log(f"run: vehicle armed in AUTO; simulating {scenario.duration_s:g} s in lockstep")
         sim_started = time.perf_counter()
         sim = subprocess.Popen(sim_cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        if on_running is not None:
+            on_running({"hil": ("127.0.0.1", hil_port), "gcs": gcs.link.peer})
         deadline = time.monotonic() + timeout_s
         while sim.poll() is None:
             if pilot.poll() is not None:

@@ -65,21 +65,6 @@ def process_noise_simpson(F, F_half, accel_psd, dt):
 
 
 @njit(cache=True)
-def predict_state(x, starts, ends, taus, max_step, p):
-    """x carried through consecutive input segments [starts[i], ends[i]) under taus[i] (6,),
-    in RK4 steps of at most ``max_step``: the filter's output prediction (no covariance)."""
-    zero_current = np.zeros(3)
-    out = x.copy()
-    for i in range(starts.shape[0]):
-        now = starts[i]
-        while ends[i] - now > 1e-12:
-            dt = min(max_step, ends[i] - now)
-            out = rk4_vehicle_step(out, taus[i], zero_current, dt, p)
-            now += dt
-    return out
-
-
-@njit(cache=True)
 def predict_over_inputs(x, in_t, in_tau, lo, hi, t0, t1, max_step, p):
     """x carried from t0 to t1 under the recorded inputs (in_t[i], in_tau[i]) for i in
     [lo, hi), each held until the next, in RK4 steps of at most ``max_step`` that end at

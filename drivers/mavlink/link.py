@@ -1,7 +1,11 @@
 """A MAVLink 2 link over UDP on a socket of our own.
 
 Endpoints as MAVProxy and QGroundControl write them: ``udpin:HOST:PORT`` binds and talks to
-whoever last sent to it; ``udpout:HOST:PORT`` sends to that address from an ephemeral port.
+the first sender of a good MAVLink packet (from system ``peer_system`` when one is given;
+another sender takes over only after the peer has
+been silent for ``peer_timeout_s``); ``udpout:HOST:PORT`` sends to that address from an
+ephemeral port. Datagrams from any other address are parsed (so their garbage is counted
+as such) and dropped, counted as ``foreign``: a stray sender cannot steer the link.
 Every datagram is parsed on its own (:class:`~drivers.mavlink.parser.DatagramParser`);
 socket errors are counted, never raised from :meth:`recv` or :meth:`send`; only failing to
 open the socket raises :class:`MavlinkError`. Sent and received packets go to a tlog when
@@ -12,6 +16,7 @@ from __future__ import annotations
 
 import select
 import socket
+import time
 from dataclasses import dataclass
 
 from autopilot.errors import AuvbridgeError
@@ -33,6 +38,7 @@ class LinkCounters:
     no_peer: int = 0
     received_datagrams: int = 0
     receive_errors: int = 0
+    foreign: int = 0  # datagrams from an address other than the peer's (parsed, counted, dropped)
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
@@ -55,7 +61,17 @@ def parse_endpoint(text: str) -> tuple[str, str, int]:
 class UdpLink:
     """One MAVLink 2 endpoint as system ``system_id``, component ``component_id``."""
 
-    def __init__(self, endpoint: str, *, system_id: int, component_id: int, tlog: TlogWriter | None = None):
+    def __init__(
+        self,
+        endpoint: str,
+        *,
+        system_id: int,
+        component_id: int,
+        tlog: TlogWriter | None = None,
+        peer_timeout_s: float = 2.0,
+        peer_system: int | None = None,
+        clock=time.monotonic,
+    ):
         self.mode, host, port = parse_endpoint(endpoint)
         self.parser = DatagramParser()
         self.mav = self.parser.mav  # one protocol object packs and parses: one signing state
@@ -63,6 +79,10 @@ class UdpLink:
         self.mav.srcComponent = component_id
         self.tlog = tlog
         self.counters = LinkCounters()
+        self._peer_timeout = peer_timeout_s
+        self._clock = clock
+        self._peer_heard = -float("inf")
+        self._peer_system = peer_system
         try:
             self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             if self.mode == "udpin":
@@ -145,9 +165,21 @@ class UdpLink:
                 self.counters.receive_errors += 1
                 continue
             self.counters.received_datagrams += 1
-            if self.mode == "udpin":
-                self.peer = sender
             messages = self.parser.parse(data)
+            if sender != self.peer:
+                now = self._clock()
+                takeover = (
+                    self.mode == "udpin"
+                    and messages
+                    and (self._peer_system is None or any(m.get_srcSystem() == self._peer_system for m in messages))
+                    and (self.peer is None or now - self._peer_heard > self._peer_timeout)
+                )
+                if not takeover:
+                    self.counters.foreign += 1
+                    continue
+                self.peer = sender
+            if messages:
+                self._peer_heard = self._clock()
             if self.tlog is not None:
                 for msg in messages:
                     self.tlog.write(bytes(msg.get_msgbuf()))

@@ -308,7 +308,7 @@ def _stream(seed: int, k_end: int) -> list:
 @pytest.mark.parametrize("backend", ["compiled", "filterpy"])
 def test_out_of_order_and_duplicate_samples_never_predict_with_nonpositive_dt(monkeypatch, backend):
     dts, output_steps = [], []
-    transition, predict, predict_state = kernels.transition_and_half, kernels.predict, kernels.predict_state
+    transition, predict, predict_over = kernels.transition_and_half, kernels.predict, kernels.predict_over_inputs
     predict_x = filter_module._ModelEKF.predict_x
 
     def recording_transition(x, tau, dt, p):  # the filterpy backend's F
@@ -325,9 +325,9 @@ def test_out_of_order_and_duplicate_samples_never_predict_with_nonpositive_dt(mo
         ekf_dts.append(u[1])
         return predict_x(self, u)
 
-    def recording_predict_state(x, starts, ends, taus, max_step, p):  # the output prediction
-        output_steps.extend(np.asarray(ends) - np.asarray(starts))
-        return predict_state(x, starts, ends, taus, max_step, p)
+    def recording_predict_over(x, in_t, in_tau, lo, hi, t0, t1, max_step, p):  # the output prediction
+        output_steps.append(t1 - t0)  # a span of 0 takes no step (advance twice to one time)
+        return predict_over(x, in_t, in_tau, lo, hi, t0, t1, max_step, p)
 
     predict_and_update = kernels.predict_and_update_packed
 
@@ -338,7 +338,7 @@ def test_out_of_order_and_duplicate_samples_never_predict_with_nonpositive_dt(mo
     monkeypatch.setattr(kernels, "predict_and_update_packed", recording_predict_and_update)
     monkeypatch.setattr(kernels, "transition_and_half", recording_transition)
     monkeypatch.setattr(kernels, "predict", recording_predict)
-    monkeypatch.setattr(kernels, "predict_state", recording_predict_state)
+    monkeypatch.setattr(kernels, "predict_over_inputs", recording_predict_over)
     monkeypatch.setattr(filter_module._ModelEKF, "predict_x", recording_predict_x)
 
     k_end = 800
@@ -374,7 +374,7 @@ def test_out_of_order_and_duplicate_samples_never_predict_with_nonpositive_dt(mo
     assert i == len(queue)
 
     assert dts and output_steps
-    assert min(dts) > 0.0 and min(output_steps) > 0.0
+    assert min(dts) > 0.0 and min(output_steps) >= 0.0 and max(output_steps) > 0.0
     if backend == "filterpy":
         assert ekf_dts == dts and min(ekf_dts) > 0.0
     # the covariance was carried over exactly the horizon's span, step by step
