@@ -66,7 +66,8 @@ class Transit:
 
 
 class WaypointFollower:
-    """Flies waypoints in order: a transit to each, then a hold of ``hold_s`` once the vehicle
+    """Flies waypoints in order: a transit to each (heading the waypoint's, or along the
+    track when it has none and the leg is longer than its acceptance radius), then a hold of ``hold_s`` once the vehicle
     is within the waypoint's acceptance radius and the transit is over; then the next. After
     the last it holds there. :meth:`sample` returns the reference and the waypoint just
     reached (or None)."""
@@ -93,6 +94,8 @@ class WaypointFollower:
         end[3:5] = 0.0
         if wp.yaw_rad is not None:
             end[5] = wp.yaw_rad
+        elif math.hypot(end[0] - start[0], end[1] - start[1]) > wp.acceptance_radius_m:
+            end[5] = math.atan2(end[1] - start[1], end[0] - start[0])  # along the track
         return Transit.plan(start, end, t0, speed_m_s=self._speed, yaw_rate_rad_s=self._yaw_rate)
 
     def sample(self, t: float, eta_ned: np.ndarray) -> tuple[ReferenceSample, Waypoint | None]:

@@ -94,6 +94,8 @@ MODE_NEEDS: dict[Mode, frozenset[str]] = {
 #: which sensor kinds keep each capability alive
 _CAPABILITY_KINDS = {"depth": ("pressure",), "attitude": ("ahrs",)}
 
+_STICK_MODES = frozenset({Mode.MANUAL, Mode.STABILIZE, Mode.ALT_HOLD})
+
 #: FS_GCS_ENABLE / FS_EKF_ACTION values
 FS_OFF, FS_WARN, FS_DISARM, FS_HOLD, FS_SURFACE = 0, 1, 2, 3, 4
 #: AUTO_TRAJ values
@@ -137,6 +139,9 @@ class ManualInput:
             return min(max(v, -1.0), 1.0) if math.isfinite(v) else 0.0
 
         return ManualInput(c(self.surge), c(self.sway), c(self.heave), c(self.yaw))
+
+
+_CENTRED = ManualInput()
 
 
 @dataclass(frozen=True)
@@ -192,7 +197,6 @@ def autopilot_params(
     defs += [
         ParamDef("WP_SPEED", 0.5, 0.05, 5.0, unit="m/s", description="peak speed of guided and mission transits"),
         ParamDef("WP_YAW_RATE", 20.0, 1.0, 180.0, unit="deg/s", description="peak turn rate of transits"),
-        ParamDef("WP_RADIUS", 0.5, 0.05, 50.0, unit="m", description="default waypoint acceptance radius"),
         ParamDef("SURF_SPEED", 0.25, 0.05, 2.0, unit="m/s", description="ascent speed in SURFACE"),
         ParamDef("PILOT_SPEED", 0.5, 0.05, 2.0, unit="m/s", description="depth rate at full heave stick in ALT_HOLD"),
         ParamDef("PILOT_GAIN", 0.5, 0.1, 1.0, description="fraction of MAN_MAX_* at full stick"),
@@ -277,6 +281,11 @@ class Autopilot:
         self.t: float | None = None
         self.last: CycleOutput | None = None
         self._capabilities = frozenset({"attitude", "depth", "position"})
+        self._mode_axes = {mode: tuple(a for a in axes_ if a in self.axes) for mode, axes_ in MODE_AXES.items()}
+        self._capability_sensors = {}
+        if navigation is not None:
+            for capability, kinds in _CAPABILITY_KINDS.items():
+                self._capability_sensors[capability] = [s.name for s in navigation.config.sensors if s.kind in kinds]
         self.guided_target: np.ndarray | None = None
 
     # ----------------------------------------------------------------------------------
@@ -372,12 +381,12 @@ class Autopilot:
     # ----------------------------------------------------------------------------------
     # the loop
 
-    def push(self, samples) -> None:
-        """Sensor samples that arrived since the last cycle."""
+    def push(self, samples, arrived_t: float | None = None) -> None:
+        """Sensor samples that arrived (by ``arrived_t``, control time) since the last cycle."""
         if self.navigation is None:
             return
         for sample in samples:
-            self.navigation.push(sample)
+            self.navigation.push(sample, arrived_t)
 
     def cycle(self, t: float, *, state: VehicleState | None = None, link_t: float | None = None) -> CycleOutput:
         """One control period at time ``t``: estimate, failsafes, reference, law, commands.
@@ -505,10 +514,11 @@ class Autopilot:
             self._first_cycle(mode, t, eta)
         dt = 0.0 if ms.last_t is None else t - ms.last_t
         ms.last_t = t
-        free = self._level(eta)
-        reference = hold(free)
-        sticks = self.manual if mode in (Mode.MANUAL, Mode.STABILIZE, Mode.ALT_HOLD) else ManualInput()
-        if mode in (Mode.STABILIZE, Mode.ALT_HOLD):
+        sticks = self.manual if mode in _STICK_MODES else _CENTRED
+        if mode == Mode.AUTO and ms.trajectory is not None:  # the hot path of a mission run
+            reference = ms.trajectory.sample(t - ms.entered_t)
+        elif mode in (Mode.STABILIZE, Mode.ALT_HOLD):
+            free = self._level(eta)
             # the sticks move the held heading (and depth in ALT_HOLD)
             target = ms.hold_eta
             rate = np.zeros(6)
@@ -529,9 +539,7 @@ class Autopilot:
         elif mode in (Mode.GUIDED, Mode.SURFACE):
             reference = ms.transit.sample(t) if ms.transit is not None else hold(ms.hold_eta)
         elif mode == Mode.AUTO:
-            if ms.trajectory is not None:
-                reference = ms.trajectory.sample(t - ms.entered_t)
-            elif ms.follower is not None:
+            if ms.follower is not None:
                 reference, reached = ms.follower.sample(t, eta)
                 if reached is not None:
                     self._announce(t, Severity.INFO, f"Reached waypoint #{reached.seq}")
@@ -539,14 +547,18 @@ class Autopilot:
                 self.mission_current = ms.follower.index
             else:
                 reference = hold(ms.hold_eta)
-        axes = tuple(a for a in MODE_AXES[mode] if a in self.axes)
-        tau = np.zeros(6)
+        else:  # MANUAL
+            reference = hold(self._level(eta))
+        axes = self._mode_axes[mode]
         if axes:
             law, key = self.law(axes)
             out = law.compute(t, state, reference, self._law_memory[key])
             self._law_memory[key] = out.memory
-            tau = np.array(out.tau_body, dtype=np.float64)
-        if mode in (Mode.MANUAL, Mode.STABILIZE, Mode.ALT_HOLD):
+            tau = out.tau_body
+        else:
+            tau = np.zeros(6)
+        if mode in _STICK_MODES:
+            tau = np.array(tau, dtype=np.float64)
             gain = self.params["PILOT_GAIN"]
             scale = np.array([self.params["MAN_MAX_X"], self.params["MAN_MAX_Y"], self.params["MAN_MAX_Z"], self.params["MAN_MAX_N"]])
             tau[[0, 1, 2, 5]] += gain * scale * np.array([sticks.surge, sticks.sway, sticks.heave, sticks.yaw])
@@ -558,9 +570,9 @@ class Autopilot:
     def _update_capabilities(self, estimate: Estimate) -> None:
         nav = self.navigation
         caps = set()
-        for capability, kinds in _CAPABILITY_KINDS.items():
-            sensors = [s.name for s in nav.config.sensors if s.kind in kinds]
-            if sensors and any(not nav.counters[name].stale for name in sensors):
+        counters = nav.counters
+        for capability, sensors in self._capability_sensors.items():
+            if sensors and any(not counters[name].stale for name in sensors):
                 caps.add(capability)
         P = estimate.P
         finite = math.isfinite(float(estimate.horizon_x.sum())) and math.isfinite(float(P.sum()))
@@ -590,16 +602,19 @@ class Autopilot:
             verb = "surfacing"
         else:
             verb = "warning only"
-        self._announce(t, Severity.CRITICAL, f"Failsafe {what}: {verb}")
-        if action == FS_DISARM:
-            self.armed = False
-        elif action in (FS_HOLD, FS_SURFACE):
+        if action in (FS_HOLD, FS_SURFACE):
             wanted = Mode.ALT_HOLD if action == FS_HOLD else Mode.SURFACE
             if not MODE_NEEDS[wanted] <= self._capabilities:
                 wanted = self._fallback()
+                verb = f"{verb} impossible, {wanted.name}" + (" with no thrust" if wanted == Mode.MANUAL else "")
                 if wanted == Mode.MANUAL:
-                    self.manual = ManualInput()  # sticks centred: no thrust, the vehicle floats up
+                    self.manual = ManualInput()  # sticks centred: no thrust
+            self._announce(t, Severity.CRITICAL, f"Failsafe {what}: {verb}")
             self._switch(wanted, f"failsafe {name}")
+            return
+        self._announce(t, Severity.CRITICAL, f"Failsafe {what}: {verb}")
+        if action == FS_DISARM:
+            self.armed = False
 
     def _check_failsafes(self, t: float, estimate: Estimate | None, link_t: float | None) -> None:
         # ground station heartbeat (only once one has been seen, as ArduSub does)
@@ -611,10 +626,10 @@ class Autopilot:
         )
         action = int(self.params["FS_GCS_ENABLE"])
         if lost and not gcs.cause_present and self.armed and action != FS_OFF:
-            self._act(t, "gcs", action, f"GCS heartbeat lost {link_t - self._gcs_last_heartbeat:.2f} s")
+            self._act(t, "gcs", action, f"GCS heartbeat lost {link_t - self._gcs_last_heartbeat:.3f} s")
         if gcs.cause_present and not lost and gcs.active:
             self._announce(t, Severity.NOTICE, "GCS heartbeat back")
-        gcs.cause_present = bool(lost and self.armed)
+        gcs.cause_present = bool(lost and self.armed)  # a cause is new when it is met armed
 
         ekf = self.failsafes["ekf"]
         unhealthy = estimate is not None and estimate.health == Health.UNHEALTHY
@@ -623,7 +638,7 @@ class Autopilot:
             self._act(t, "ekf", action, "estimator unhealthy")
         if ekf.cause_present and not unhealthy and ekf.active:
             self._announce(t, Severity.NOTICE, "Estimator healthy again")
-        ekf.cause_present = bool(unhealthy)
+        ekf.cause_present = bool(unhealthy and self.armed)
 
         sensors = self.failsafes["sensors"]
         missing = MODE_NEEDS[self.mode] - self._capabilities
@@ -634,7 +649,7 @@ class Autopilot:
             if fallback == Mode.MANUAL:
                 self.manual = ManualInput()
             self._switch(fallback, "failsafe sensors")
-        sensors.cause_present = bool(missing)
+        sensors.cause_present = bool(missing and self.armed)
 
     def failsafe_active(self) -> list[str]:
         return [name for name, f in self.failsafes.items() if f.active]

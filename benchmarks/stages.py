@@ -174,4 +174,6 @@ def estimation() -> list[Measurement]:
     return rows
 
 
-STAGES = [plant_step, law_evaluation, compare_wall, allocation, estimation]
+from benchmarks import sitl_mavlink  # noqa: E402  (issue 5's stages)
+
+STAGES = [plant_step, law_evaluation, compare_wall, allocation, estimation, *sitl_mavlink.STAGES]

@@ -126,7 +126,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
         from dataclasses import replace
 
         scenario = replace(scenario, duration_s=args.duration)
-    sim = Simulator(scenario, args.hil, tlog_path=args.tlog)
+    sim = Simulator(scenario, args.hil, tlog_path=args.tlog, truth_rate_hz=args.truth_rate)
     try:
         result = sim.run_realtime(speed=args.speed) if args.realtime else sim.run_lockstep(reply_timeout_s=args.reply_timeout)
     finally:
@@ -323,6 +323,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--duration", type=float, help="override the scenario's duration (s)")
     sim.add_argument("--truth", metavar="NPZ", help="write the true state here at the end")
     sim.add_argument("--tlog", metavar="FILE", help="tlog of the HIL link as the simulator sees it")
+    sim.add_argument("--truth-rate", type=float, default=10.0, help="HIL_STATE_QUATERNION rate (Hz; at most one per step; default 10)")
     sim.add_argument("--reply-timeout", type=float, default=10.0, help="lockstep: give up after this long without an answer (s)")
     sim.set_defaults(func=_cmd_sim)
 

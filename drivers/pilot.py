@@ -121,6 +121,7 @@ class Pilot:
         self._stop = False
         self._mission_index = -1
         self._last_actuator: bytes | None = None
+        self._pending: list = []
         self.resent = 0
 
     # ----------------------------------------------------------------------------------
@@ -148,10 +149,12 @@ class Pilot:
                 self.resent += 1
                 continue
             samples, tick = self.decoder.decode(msg)
-            if samples:
-                self.autopilot.push(samples)
+            self._pending.extend(samples)
             if tick is None:
                 continue
+            # the frame's samples arrived with it: at its time
+            self.autopilot.push(self._pending, tick)
+            self._pending.clear()
             started = time.perf_counter()
             self._t_control = tick
             out = self.autopilot.cycle(tick, link_t=now)

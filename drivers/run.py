@@ -52,6 +52,8 @@ class ScriptedGcs:
     link: UdpLink = field(init=False)
     texts: list[str] = field(default_factory=list)
     last_heartbeat: object = None
+    heartbeating: bool = True
+    last_beat_sent: float | None = None
     _hb_at: float = -1e9
 
     def __post_init__(self) -> None:
@@ -61,9 +63,10 @@ class ScriptedGcs:
     def beat(self) -> None:
         """Our heartbeat, at most once a second."""
         now = time.monotonic()
-        if now - self._hb_at >= 1.0 and self.link.peer is not None:
+        if self.heartbeating and now - self._hb_at >= 1.0 and self.link.peer is not None:
             self.link.send(dialect.MAVLink_heartbeat_message(dialect.MAV_TYPE_GCS, dialect.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
             self._hb_at = now
+            self.last_beat_sent = now
 
     def pump(self, timeout_s: float = 0.05) -> list:
         self.beat()

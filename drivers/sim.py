@@ -81,7 +81,7 @@ def origin_of(scenario: Scenario) -> Origin:
 class Simulator:
     """One simulated vehicle on a HIL link (``endpoint``, e.g. ``udpout:127.0.0.1:14560``)."""
 
-    def __init__(self, scenario: Scenario, endpoint: str, *, tlog_path: str | Path | None = None):
+    def __init__(self, scenario: Scenario, endpoint: str, *, tlog_path: str | Path | None = None, truth_rate_hz: float = 10.0):
         check_hil_scenario(scenario)
         self.scenario = scenario
         self.vehicle = SimulatedVehicle(scenario)
@@ -90,7 +90,8 @@ class Simulator:
         self.neutral = np.array([c.neutral_pwm_us for c in curves])
         self.half_range = np.array([c.half_range_us for c in curves])
         dvl = [s for s in scenario.estimation.sensors if s.kind == "dvl"]
-        self.encoder = FrameEncoder(origin_of(scenario), dvl_period_s=1.0 / dvl[0].rate_hz if dvl else 0.125)
+        truth_every = max(1, int(round(1.0 / (truth_rate_hz * scenario.step_s))))
+        self.encoder = FrameEncoder(origin_of(scenario), dvl_period_s=1.0 / dvl[0].rate_hz if dvl else 0.125, truth_every=truth_every)
         tlog = TlogWriter(tlog_path, lambda: self.vehicle.t) if tlog_path is not None else None
         # every HIL message comes from the sensor component (the AHRS's ATTITUDE must)
         self.link = UdpLink(endpoint, system_id=SIM_SYSTEM_ID, component_id=AHRS_COMPONENT, tlog=tlog)

@@ -140,7 +140,7 @@ def run_closed_loop(scenario: Scenario, law_name: str, *, progress: Progress | N
         now = vehicle.t
         pose, velocity = vehicle.eta_ned, vehicle.nu_body
         truth[k, 0:6], truth[k, 6:12] = pose, velocity
-        autopilot.push(vehicle.sense())
+        autopilot.push(vehicle.sense(), now)
         out = autopilot.cycle(now, state=None if estimating else VehicleState(pose, velocity))
         rec.t[k] = now
         rec.eta[k] = pose

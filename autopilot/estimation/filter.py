@@ -222,16 +222,16 @@ class NavigationFilter:
         t_new[:n], tau_new[:n] = self._in_t[lo:hi], self._in_tau[lo:hi]
         self._in_t, self._in_tau, self._in_lo, self._in_hi = t_new, tau_new, 0, n
 
-    def push(self, sample: Sample) -> str:
+    def push(self, sample: Sample, arrived_t: float | None = None) -> str:
         """Queue a sample for fusion; returns ``"queued"`` or why it was refused."""
-        accepted = self._accept(sample)
+        accepted = self._accept(sample, arrived_t)
         if isinstance(accepted, str):
             return accepted
         heapq.heappush(self._queue, (sample.t, self._seq, sample, accepted))
         self._seq += 1
         return "queued"
 
-    def _accept(self, sample: Sample) -> np.ndarray | str:
+    def _accept(self, sample: Sample, arrived_t: float | None = None) -> np.ndarray | str:
         """The sample's measurement vector, or why it is refused (counted)."""
         kind = SAMPLE_KIND.get(type(sample))
         spec = self.config.by_name.get(getattr(sample, "sensor", None))
@@ -249,15 +249,16 @@ class NavigationFilter:
         if kind == "imu":
             counters.unused += 1
             counters.last_t = t
-            self._last_seen[spec.name] = max(self._last_seen[spec.name], t)
+            self._last_seen[spec.name] = max(self._last_seen[spec.name], t, self._newest if arrived_t is None else arrived_t)
             return "unused"
         z = self._measurement(sample, spec)
         if z is None:
             counters.invalid += 1
             return "invalid"
         counters.last_t = t
-        # a sensor is alive when its samples arrive, not when the horizon reaches them
-        self._last_seen[spec.name] = max(self._last_seen[spec.name], t)
+        # a sensor is alive when its samples arrive (``arrived_t``, else the newest time the
+        # filter was advanced to), not when the horizon reaches them
+        self._last_seen[spec.name] = max(self._last_seen[spec.name], t, self._newest if arrived_t is None else arrived_t)
         return z
 
     def process(self, sample: Sample) -> str:

@@ -6,7 +6,9 @@ Per plant step at time t_k the simulator sends one datagram holding, in order:
   ``VISION_POSITION_DELTA`` (DVL), ``VISION_POSITION_ESTIMATE`` (USBL), ``HIL_GPS`` (GPS at
   the surface), ``ATTITUDE`` from the AHRS (component ``MAV_COMP_ID_IMU``; milliseconds, so
   AHRS times are exact when they fall on whole ms);
-- ``HIL_STATE_QUATERNION``, the truth (for the log; the autopilot does not read it);
+- ``HIL_STATE_QUATERNION``, the truth, every ``truth_every``-th frame (for the log and
+  ground-station tools; the autopilot does not read it, and the run's metrics come from the
+  simulator's full-rate truth record);
 - ``HIL_SENSOR`` stamped t_k, last: the clock tick that closes the frame, PX4's lockstep
   convention. Its fresh fields (``fields_updated``) carry the pressure, gyro and
   accelerometer samples delivered at t_k, and the magnetometer. It has one time for all
@@ -91,6 +93,8 @@ class FrameEncoder:
 
     origin: Origin
     dvl_period_s: float = 0.125
+    truth_every: int = 1
+    _frames: int = 0
 
     def encode(self, t_s: float, samples: list[Sample], eta_ned: np.ndarray, nu_body: np.ndarray) -> list:
         out = []
@@ -120,7 +124,9 @@ class FrameEncoder:
                 out.append(dialect.MAVLink_attitude_message(int(round(sample.t * 1e3)), phi, theta, psi, 0.0, 0.0, 0.0))
             else:
                 raise FrameError(f"no HIL message for {type(sample).__name__}")
-        out.append(hil_state_quaternion(t_s, eta_ned, nu_body, self.origin))
+        if self._frames % self.truth_every == 0:
+            out.append(hil_state_quaternion(t_s, eta_ned, nu_body, self.origin))
+        self._frames += 1
         phi, theta, psi = (float(v) for v in eta_ned[3:6])
         mag = Rzyx(phi, theta, psi).T @ EARTH_FIELD_NED_GAUSS
         out.append(hil.hil_sensor(t_s, specific_force_body=accel, rates_body=gyro, mag_body_gauss=mag, pressure_pa=pressure))

@@ -46,6 +46,15 @@ DEFAULT_RATES_HZ = {
     dialect.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
 }
 
+#: REQUEST_DATA_STREAM groups (MAV_DATA_STREAM) → the streamed messages in them
+_STREAM_GROUPS = {
+    dialect.MAV_DATA_STREAM_ALL: tuple(DEFAULT_RATES_HZ),
+    dialect.MAV_DATA_STREAM_EXTENDED_STATUS: (dialect.MAVLINK_MSG_ID_SYS_STATUS, dialect.MAVLINK_MSG_ID_MISSION_CURRENT),
+    dialect.MAV_DATA_STREAM_RC_CHANNELS: (dialect.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,),
+    dialect.MAV_DATA_STREAM_POSITION: (dialect.MAVLINK_MSG_ID_LOCAL_POSITION_NED, dialect.MAVLINK_MSG_ID_GLOBAL_POSITION_INT),
+    dialect.MAV_DATA_STREAM_EXTRA1: (dialect.MAVLINK_MSG_ID_ATTITUDE,),
+}
+
 _SENSOR_BITS = {
     "gyro": dialect.MAV_SYS_STATUS_SENSOR_3D_GYRO,
     "imu": dialect.MAV_SYS_STATUS_SENSOR_3D_ACCEL,
@@ -146,6 +155,8 @@ class GroundStationServer:
             return []
         if kind == "SET_POSITION_TARGET_LOCAL_NED":
             return self._guided_local(msg)
+        if kind == "REQUEST_DATA_STREAM":
+            return self._data_stream(msg)
         self.counters.ignored += 1
         return []
 
@@ -189,6 +200,8 @@ class GroundStationServer:
             if reply is None:
                 return [self._ack(msg, cmd, False, "", dialect.MAV_RESULT_UNSUPPORTED)]
             return [self._ack(msg, cmd, True, ""), reply]
+        if cmd == dialect.MAV_CMD_GET_HOME_POSITION:
+            return [self._ack(msg, cmd, True, ""), self.home_position()]
         if cmd == dialect.MAV_CMD_SET_MESSAGE_INTERVAL:
             msg_id, interval_us = int(msg.param1), msg.param2
             if msg_id not in DEFAULT_RATES_HZ:
@@ -204,6 +217,26 @@ class GroundStationServer:
             return [self._ack(msg, cmd, True, "")]
         self.counters.commands_unsupported += 1
         return [self._ack(msg, cmd, False, "", dialect.MAV_RESULT_UNSUPPORTED)]
+
+    def _data_stream(self, msg) -> list:
+        """The legacy stream-rate request (MAVProxy's and Mission Planner's ``streamrate``):
+        each group sets its messages' rates; a rate of 0 or stop stops them."""
+        groups = _STREAM_GROUPS.get(msg.req_stream_id)
+        if groups is None:
+            self.counters.ignored += 1
+            return []
+        rate = float(msg.req_message_rate) if msg.start_stop else 0.0
+        for msg_id in groups:
+            if msg_id != dialect.MAVLINK_MSG_ID_HEARTBEAT:  # the heartbeat always goes at 1 Hz
+                self.rates_hz[msg_id] = rate
+        return []
+
+    def home_position(self):
+        lat, lon = self.origin.lat_deg, self.origin.lon_deg
+        return dialect.MAVLink_home_position_message(
+            int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(self.origin.alt_m * 1000.0)), 0.0, 0.0, 0.0,
+            [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0,
+        )
 
     def _command_int(self, msg) -> list:
         self.counters.commands += 1
@@ -385,6 +418,7 @@ class GroundStationServer:
                 enabled |= bit
                 if not nav.counters[spec.name].stale:
                     health |= bit
+        health |= dialect.MAV_SYS_STATUS_GEOFENCE  # no fence, so none breached (ArduPilot's reading; MAVProxy warns otherwise)
         return dialect.MAVLink_sys_status_message(
             present, enabled, health, min(1000, self.load_permille), UINT16_MAX, -1, -1, self.link_drop_rate, self.link_errors, 0, 0, 0, 0, 0, 0, 0
         )

@@ -199,12 +199,13 @@ def gps_from_hil_gps(msg, origin: Origin, *, sensor: str = "gps") -> GpsSample |
 
 
 def hil_actuator_controls(t_s: float, commands_norm: np.ndarray, *, armed: bool, lockstep: bool = True):
-    """Thruster commands in [-1, 1] on channels 1..n (n <= 16); the rest 0."""
-    commands = np.asarray(commands_norm, dtype=np.float64)
-    if commands.ndim != 1 or commands.size > 16:
-        raise ValueError(f"at most 16 commands, got shape {commands.shape}")
+    """Thruster commands in [-1, 1] on channels 1..n (n <= 16); the rest 0; NaN sent as 0."""
+    values = commands_norm.tolist() if isinstance(commands_norm, np.ndarray) else list(commands_norm)
+    if len(values) > 16 or (isinstance(commands_norm, np.ndarray) and commands_norm.ndim != 1):
+        raise ValueError(f"at most 16 commands in one dimension, got shape {np.shape(commands_norm)}")
     controls = [0.0] * 16
-    controls[: commands.size] = np.nan_to_num(np.clip(commands, -1.0, 1.0), nan=0.0).tolist()
+    for i, v in enumerate(values):  # plain floats: this runs every control period
+        controls[i] = (-1.0 if v < -1.0 else 1.0 if v > 1.0 else float(v)) if v == v else 0.0
     mode = dialect.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
     return dialect.MAVLink_hil_actuator_controls_message(usec(t_s), controls, mode, LOCKSTEP_FLAG if lockstep else 0)
 

@@ -103,7 +103,7 @@ def test_heading_turns_the_short_way_across_pi():
         sample = transit.sample(t)
         assert sample.eta_dot[5] > 0.0  # clockwise through 180°, never back through 0°
         assert abs(ssa(sample.eta[5] - math.pi)) <= math.radians(10.0) + 1e-12
-        assert -math.pi <= sample.eta[5] < math.pi  # reported wrapped
+        assert -math.pi < sample.eta[5] <= math.pi  # reported wrapped (atan2 range)
     assert ssa(transit.sample(transit.duration_s).eta[5] - end[5]) == pytest.approx(0.0, abs=1e-12)
     # and the other way round
     back = plan(end, start)
@@ -221,8 +221,9 @@ def test_waypoint_heading_is_flown_and_kept_after():
     follower = WaypointFollower(mission, START, 0.0, speed_m_s=SPEED_M_S, yaw_rate_rad_s=YAW_RATE_RAD_S)
     times, refs, reached = fly(follower, 0.0, 60.0, start=START)
     at = {seq: refs[int(np.searchsorted(times, t))] for t, seq in reached}
+    assert at[10].eta[5] == pytest.approx(0.0, abs=1e-9)  # no heading: along the track, due north
     assert at[11].eta[5] == pytest.approx(math.radians(90.0), abs=1e-9)
-    assert at[12].eta[5] == pytest.approx(math.radians(90.0), abs=1e-9)  # None: not turned back
+    assert abs(at[12].eta[5]) == pytest.approx(math.pi, abs=1e-9)  # no heading: along the track, due south
 
 
 def test_holds_at_each_waypoint_for_its_hold_time():
@@ -263,14 +264,6 @@ def test_a_mission_needs_a_waypoint():
         WaypointFollower((), pose(), 0.0, speed_m_s=SPEED_M_S, yaw_rate_rad_s=YAW_RATE_RAD_S)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason=(
-        "autopilot.mission.Waypoint documents yaw_rad=None as 'keeps the heading the guidance "
-        "chooses (along the track)', but WaypointFollower._leg keeps the leg's start heading: "
-        "a leg due east from heading 0 ends at heading 0, not pi/2"
-    ),
-)
 def test_waypoint_without_heading_faces_along_the_track():
     follower = WaypointFollower((Waypoint((0.0, 5.0, 1.0)),), pose(0.0, 0.0, 1.0, yaw=0.0), 0.0, speed_m_s=SPEED_M_S, yaw_rate_rad_s=YAW_RATE_RAD_S)
     _, refs, _ = fly(follower, 0.0, 30.0, start=pose(0.0, 0.0, 1.0))
