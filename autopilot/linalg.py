@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 from numba import njit
 
 
@@ -45,3 +46,13 @@ def solve_small(K, rhs, rel_pivot_tol):
             acc -= M[col, j] * x[j]
         x[col] = acc / M[col, col]
     return x, True
+
+
+@njit(cache=True)
+def all_finite(a):
+    """No NaN and no infinity in ``a`` (any shape): a check for every control period, where
+    numpy's ``isfinite(a).all()`` or a sum cost several µs each."""
+    for v in a.ravel():
+        if not np.isfinite(v):
+            return False
+    return True

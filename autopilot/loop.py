@@ -57,6 +57,7 @@ from autopilot.mission import Waypoint
 from autopilot.model.kinematics import J, ssa
 from autopilot.params import ParamDef, Params
 from autopilot.reference import Reference, ReferenceSample, SeedPath1, SeedPath2
+from autopilot.linalg import all_finite
 
 
 class Mode(enum.IntEnum):
@@ -575,7 +576,7 @@ class Autopilot:
             if sensors and any(not counters[name].stale for name in sensors):
                 caps.add(capability)
         P = estimate.P
-        finite = math.isfinite(float(estimate.horizon_x.sum())) and math.isfinite(float(P.sum()))
+        finite = all_finite(estimate.horizon_x) and all_finite(P)
         if finite and math.sqrt(max(P[0, 0], P[1, 1])) <= nav.config.position_sigma_degraded_m:
             caps.add("position")
         if not finite:

@@ -37,7 +37,7 @@ def _frames(scenario, law: str):
     from sitl.vehicle_sim import SimulatedVehicle
 
     vehicle = SimulatedVehicle(scenario)
-    encoder = FrameEncoder(Origin(*scenario.origin))
+    encoder = FrameEncoder(Origin(*scenario.origin), truth_every=max(1, round(1.0 / (10.0 * scenario.step_s))))  # as the simulator sends
     mav = dialect.MAVLink(None, srcSystem=1, srcComponent=AHRS_COMPONENT)
     return vehicle, encoder, mav
 

@@ -127,11 +127,12 @@ def _cmd_sim(args: argparse.Namespace) -> int:
 
         scenario = replace(scenario, duration_s=args.duration)
     sim = Simulator(scenario, args.hil, tlog_path=args.tlog, truth_rate_hz=args.truth_rate)
+    result = None
     try:
         result = sim.run_realtime(speed=args.speed) if args.realtime else sim.run_lockstep(reply_timeout_s=args.reply_timeout)
     finally:
         if args.truth:
-            sim.save_truth(args.truth)
+            sim.save_truth(args.truth, wall_s=result.wall_s if result is not None else float("nan"))
         sim.close()
     simulated = result.steps * scenario.step_s
     print(

@@ -122,6 +122,8 @@ class Pilot:
         self._mission_index = -1
         self._last_actuator: bytes | None = None
         self._pending: list = []
+        self.spin_s = 0.002
+        self._spin_until = 0.0
         self.resent = 0
 
     # ----------------------------------------------------------------------------------
@@ -142,7 +144,9 @@ class Pilot:
         for msg in messages:
             self.gcs.send(msg)
 
-    def _on_hil(self, now: float) -> None:
+    def _on_hil(self, now: float) -> bool:
+        """Handle what the HIL link has; whether a frame was answered."""
+        answered = False
         for msg in self.hil.recv(0.0):
             if msg.get_type() == "HIL_SENSOR" and msg.time_usec == self.decoder.last_tick_usec and self._last_actuator is not None:
                 self.hil.send_bytes(self._last_actuator)  # the plant re-sent a frame: our answer was lost
@@ -161,6 +165,7 @@ class Pilot:
             self._last_actuator = self.hil.send(hil_actuator_controls(tick, out.commands.normalised, armed=out.armed, lockstep=True))
             self.cycle_s.append(time.perf_counter() - started)
             self.cycles += 1
+            answered = True
             self.record.add(out)
             replies = self.server.on_cycle(out)
             if self.autopilot.mission and self.autopilot.mission_current != self._mission_index:
@@ -173,6 +178,7 @@ class Pilot:
             for event in out.events:
                 self.log(f"[{event.t:9.3f}] {event.severity.name}: {event.text}")
             self._send_gcs(replies)
+        return answered
 
     def _on_gcs(self, now: float) -> None:
         for msg in self.gcs.recv(0.0):
@@ -197,16 +203,24 @@ class Pilot:
             if ends is not None and now >= ends:
                 break
             if self.gcs is not None:
-                self.server.load_permille = int(1000 * np.median(self.cycle_s[-100:]) / self.scenario.step_s) if self.cycle_s else 0
-                self.server.link_errors = self.gcs.parser.counters.bad + self.hil.parser.counters.bad
+                if self.cycles and self.cycles % 100 == 0:
+                    self.server.load_permille = int(1000 * np.median(self.cycle_s[-100:]) / self.scenario.step_s)
+                    self.server.link_errors = self.gcs.parser.counters.bad + self.hil.parser.counters.bad
                 self._send_gcs(self.server.poll(now))
-            try:
-                ready, _, _ = select.select(sockets, [], [], 0.02)
-            except InterruptedError:
-                continue
+            if self._spin_until > time.perf_counter():
+                # lockstep: the next frame comes within a fraction of a millisecond; polling
+                # for it is cheaper than waking up from select
+                if self._on_hil(now):
+                    self._spin_until = time.perf_counter() + self.spin_s
+                ready, _, _ = select.select(sockets[1:], [], [], 0.0) if len(sockets) > 1 else ([], [], [])
+            else:
+                try:
+                    ready, _, _ = select.select(sockets, [], [], 0.02)
+                except InterruptedError:
+                    continue
             now = self.clock()
-            if self.hil.sock in ready:
-                self._on_hil(now)
+            if self.hil.sock in ready and self._on_hil(now):
+                self._spin_until = time.perf_counter() + self.spin_s
             if self.gcs is not None and self.gcs.sock in ready:
                 self._on_gcs(now)
 

@@ -164,7 +164,6 @@ def run_two_process(
             if result != dialect.MAV_RESULT_ACCEPTED:
                 raise RunError(f"the vehicle refused {what} (result {result}); it said: {gcs.texts[-3:]}")
         log(f"run: vehicle armed in AUTO; simulating {scenario.duration_s:g} s in lockstep")
-        sim_started = time.perf_counter()
         sim = subprocess.Popen(sim_cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         if on_running is not None:
             on_running({"hil": ("127.0.0.1", hil_port), "gcs": gcs.link.peer})
@@ -175,7 +174,6 @@ def run_two_process(
             if time.monotonic() > deadline:
                 raise RunError(f"the simulation took longer than {timeout_s:g} s")
             gcs.pump(0.1)
-        sim_wall = time.perf_counter() - sim_started
         sim_output = sim.stdout.read()
         if sim.returncode != 0:
             raise RunError(f"the simulator failed ({sim.returncode}):\n{sim_output}")
@@ -190,7 +188,8 @@ def run_two_process(
                 proc.kill()
                 proc.wait()
         gcs.close()
-    result = result_from_records(scenario, law, files["truth"], files["pilot_record"], wall_s=sim_wall)
+    stepping_wall = float(np.load(files["truth"])["wall_s"])
+    result = result_from_records(scenario, law, files["truth"], files["pilot_record"], wall_s=stepping_wall)
     return TwoProcessRun(result, time.perf_counter() - started, files, gcs.texts, pilot_output, sim_output)
 
 

@@ -134,14 +134,14 @@ class Simulator:
             self.vehicle.advance(wrench)
         self.k += 1
 
-    def run_lockstep(self, *, reply_timeout_s: float = 10.0, resend_s: float = 0.25) -> SimResult:
+    def run_lockstep(self, *, reply_timeout_s: float = 10.0, resend_s: float = 0.25, spin_s: float = 0.002) -> SimResult:
         started = time.perf_counter()
         for _ in range(self.scenario.steps + 1):
             frame_usec, datagram = self._frame()
             command = None
             silent_since = time.monotonic()
             while command is None:
-                for msg in self.link.recv(resend_s):
+                for msg in self.link.recv(resend_s, spin_s=spin_s):
                     if msg.get_type() != "HIL_ACTUATOR_CONTROLS":
                         continue
                     if msg.time_usec != frame_usec:
@@ -185,7 +185,7 @@ class Simulator:
     def _result(self, started: float) -> SimResult:
         return SimResult(self.k, time.perf_counter() - started, self.counters, self.link.counters.as_dict(), self.link.parser.counters.as_dict())
 
-    def save_truth(self, path: str | Path) -> None:
+    def save_truth(self, path: str | Path, *, wall_s: float = float("nan")) -> None:
         k = self.k
         layout = self.vehicle.layout
         np.savez_compressed(
@@ -200,6 +200,7 @@ class Simulator:
             names=np.array(layout.names),
             f_min=layout.f_min,
             f_max=layout.f_max,
+            wall_s=wall_s,  # the stepping's wall time (not the process's start-up)
         )
 
     def close(self) -> None:

@@ -15,6 +15,7 @@ import numpy as np
 from autopilot.errors import AuvbridgeError
 from autopilot.model.kinematics import check_pitch
 from autopilot.model.vehicle import VehicleModel
+from autopilot.linalg import all_finite
 from sitl.environment import Current
 from sitl.integrators import rk4_vehicle_step
 
@@ -84,10 +85,10 @@ class Plant:
         tau = np.asarray(tau_body, dtype=np.float64)
         if tau.shape != (6,):
             raise PlantError(f"tau_body must have shape (6,), got {tau.shape}")
-        if not math.isfinite(tau.sum()):  # NaN and ±inf both make the sum non-finite
+        if not all_finite(tau):
             raise PlantError(f"tau_body must be finite, got {tau.tolist()}")
         x = rk4_vehicle_step(self._x, tau, self.current_ned(), self.step_s, self.model.packed)
-        if not math.isfinite(x.sum()):
+        if not all_finite(x):
             raise PlantError(f"the plant diverged at t = {self.t:.6g} s (state not finite)")
         check_pitch(x[4])
         self._x = x

@@ -15,6 +15,7 @@ import numpy as np
 
 from autopilot.allocation.effectiveness import ThrusterLayout
 from autopilot.errors import AuvbridgeError
+from autopilot.linalg import all_finite
 
 
 class ThrusterError(AuvbridgeError, ValueError):
@@ -57,7 +58,7 @@ class ThrusterBank:
         """Advance the thrusters over ``dt`` under the held wire commands; returns the body
         wrench (6,) of the mean thrust over the step."""
         pwm = np.asarray(pwm_wire_us, dtype=np.float64)
-        if pwm.shape != (self.layout.n,) or not math.isfinite(pwm.sum()):
+        if pwm.shape != (self.layout.n,) or not all_finite(pwm):
             raise ThrusterError(f"need {self.layout.n} finite PWM commands, got {pwm.tolist()}")
         target = self.steady_thrust(pwm)
         decay, mean_gap = self._lag_factors(dt)

@@ -31,6 +31,7 @@ from autopilot.errors import ConfigError, SingularityError
 from autopilot.model.kinematics import check_pitch
 from autopilot.model.vehicle import VehicleModel
 from autopilot.reference import ReferenceSample
+from autopilot.linalg import all_finite
 
 
 @register_law("computed-torque")
@@ -65,7 +66,7 @@ class ComputedTorque(ControlLaw):
         tau = kernels.computed_torque(
             eta, nu, reference.eta, reference.eta_dot, reference.eta_ddot, self.kp, self.kd, self.controlled, self.actuated, self.model.packed
         )
-        if not math.isfinite(tau.sum()):
+        if not all_finite(tau):
             raise SingularityError(
                 f"at roll {math.degrees(eta[3]):.2f} deg, pitch {math.degrees(eta[4]):.2f} deg the actuated wrench "
                 f"({', '.join('XYZKMN'[i] for i in self.actuated)}) cannot drive the controlled axes ({', '.join(self.axes)})"

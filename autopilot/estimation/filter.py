@@ -61,6 +61,7 @@ from autopilot.model.constants import GRAVITY
 from autopilot.model.kinematics import ssa, ssa_array
 from autopilot.model.vehicle import VehicleModel
 from autopilot.model.integration import rk4_vehicle_step
+from autopilot.linalg import all_finite
 
 SAMPLE_KIND = {
     PressureSample: "pressure",
@@ -163,6 +164,8 @@ class NavigationFilter:
         self._out_x = np.zeros(12)
         self.counters: dict[str, SensorCounters] = {s.name: SensorCounters() for s in config.sensors}
         self._last_seen: dict[str, float] = {s.name: float(t0) for s in config.sensors}
+        # (name, counters, timeout, required) per sensor: the staleness watch of every advance
+        self._watch = [(s.name, self.counters[s.name], s.timeout_s, s.required) for s in config.sensors]
         self._accel_psd = np.asarray(config.accel_psd, dtype=np.float64)
         self._gates = {s.name: float(chi2.ppf(config.gate_probability, len(s.indices))) for s in config.sensors if s.indices}
         self._H = {s.name: _selection(s.indices) for s in config.sensors}
@@ -196,7 +199,7 @@ class NavigationFilter:
     def set_input(self, t: float, tau_body: np.ndarray) -> None:
         """The body wrench applied from time ``t`` on (the prediction's input)."""
         tau = np.asarray(tau_body, dtype=np.float64)
-        if tau.shape != (6,) or not math.isfinite(tau.sum()):
+        if tau.shape != (6,) or not all_finite(tau):
             raise EstimatorError(f"the applied wrench must be 6 finite numbers, got {tau_body!r}")
         last = self._in_t[self._in_hi - 1]
         if t < last:
@@ -288,8 +291,9 @@ class NavigationFilter:
             self._predict_and_fuse(t_s, sample, z)
         self._predict_to(horizon)
         self._prune_inputs()
-        for spec in self.config.sensors:
-            self.counters[spec.name].stale = t_now - self._last_seen[spec.name] > spec.timeout_s
+        last_seen = self._last_seen
+        for name, counters, timeout_s, _ in self._watch:
+            counters.stale = t_now - last_seen[name] > timeout_s
         x = self._output_prediction(t_now)
         P = self._ekf.P.copy()
         return Estimate(t_now, x[0:6], x[6:12], self._t, self._ekf.x.copy(), P, self.health(x, P))
@@ -461,12 +465,15 @@ class NavigationFilter:
     def health(self, x: np.ndarray | None = None, P: np.ndarray | None = None) -> Health:
         x = self._ekf.x if x is None else x
         P = self._ekf.P if P is None else P
-        if not (math.isfinite(x.sum()) and math.isfinite(P.sum())):
+        if not (all_finite(x) and all_finite(P)):
             return Health.UNHEALTHY
-        if any(self.counters[s.name].stale for s in self.config.sensors if s.required):
-            return Health.UNHEALTHY
-        horizontal_sigma = math.sqrt(max(P[0, 0], P[1, 1]))
-        if any(self.counters[s.name].stale for s in self.config.sensors) or horizontal_sigma > self.config.position_sigma_degraded_m:
+        degraded = False
+        for _, counters, _, required in self._watch:
+            if counters.stale:
+                if required:
+                    return Health.UNHEALTHY
+                degraded = True
+        if degraded or max(P[0, 0], P[1, 1]) > self.config.position_sigma_degraded_m**2:
             return Health.DEGRADED
         return Health.OK
 

@@ -145,18 +145,32 @@ class UdpLink:
             self.tlog.write(packet)
         return packet
 
-    def recv(self, timeout_s: float = 0.0, *, max_datagrams: int = 256) -> list:
-        """Messages from the datagrams that arrive within ``timeout_s`` (at most ``max_datagrams``)."""
+    def recv(self, timeout_s: float = 0.0, *, max_datagrams: int = 256, spin_s: float = 0.0) -> list:
+        """Messages from the datagrams that arrive within ``timeout_s`` (at most ``max_datagrams``).
+
+        ``spin_s`` > 0 polls the socket for that long before sleeping in ``select``: a lockstep
+        peer answers within a fraction of a millisecond, and waking from a sleep costs about
+        as much again (on two cores, the two peers each keep one busy while they spin)."""
+        if spin_s > 0.0:
+            deadline = time.perf_counter() + min(spin_s, timeout_s)
+            while True:
+                got = self.recv(0.0, max_datagrams=max_datagrams)
+                if got or time.perf_counter() >= deadline:
+                    break
+            if got or timeout_s <= spin_s:
+                return got
+            timeout_s -= spin_s
         out = []
         wait = timeout_s
         for _ in range(max_datagrams):
-            try:
-                ready, _, _ = select.select([self.sock], [], [], wait)
-            except (OSError, ValueError):
-                self.counters.receive_errors += 1
-                break
-            if not ready:
-                break
+            if wait > 0.0:  # the socket is non-blocking: without a wait, just try to read
+                try:
+                    ready, _, _ = select.select([self.sock], [], [], wait)
+                except (OSError, ValueError):
+                    self.counters.receive_errors += 1
+                    break
+                if not ready:
+                    break
             try:
                 data, sender = self.sock.recvfrom(MAX_DATAGRAM)
             except BlockingIOError:

@@ -411,7 +411,10 @@ def test_delivery_order_within_the_fusion_delay_does_not_change_the_estimate():
         shuffled.advance(t)
         in_order.set_input(t, HOVER)
         shuffled.set_input(t, HOVER)
-    assert in_order.report() == shuffled.report()
+    def fusion_counts(f):  # staleness is timed from arrival, which differs here by design
+        return {name: {k: v for k, v in c.items() if k != "stale"} for name, c in f.report().items()}
+
+    assert fusion_counts(in_order) == fusion_counts(shuffled)
     assert sum(c["late"] for c in shuffled.report().values()) == 0
     np.testing.assert_allclose(shuffled.x, in_order.x, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(shuffled.P, in_order.P, rtol=1e-7, atol=1e-12)

@@ -130,3 +130,19 @@ def test_garbage_on_both_sockets_is_counted_and_changes_nothing(short_scenario, 
     # the run is the same run
     assert run.files["hil_tlog"].read_bytes() == reference.files["hil_tlog"].read_bytes()
     np.testing.assert_array_equal(run.result.eta_ned, reference.result.eta_ned)
+
+
+def test_a_mission_uploaded_by_the_ground_station_is_flown_in_auto(tmp_path):
+    path = PROJECT_CONFIGS / "scenarios" / "bluerov2-heavy-mission.toml"
+    scenario = load_scenario(path)
+    assert len(scenario.mission) == 4
+    run = run_two_process(str(path), scenario, "computed-torque", tmp_path / "m", log=lambda *_: None)
+    reached = [text for text in run.texts if text.startswith("Reached waypoint")]
+    assert reached == [f"Reached waypoint #{i}" for i in range(1, 5)], run.texts
+    # the vehicle was at each corner: the truth passes within a metre of every waypoint
+    eta = run.result.eta_ned
+    for waypoint in scenario.mission:
+        assert np.min(np.linalg.norm(eta[:, 0:3] - np.array(waypoint), axis=1)) < 1.0, waypoint
+    # and flew them in order
+    first_visit = [int(np.argmax(np.linalg.norm(eta[:, 0:3] - np.array(wp), axis=1) < 1.0)) for wp in scenario.mission]
+    assert first_visit == sorted(first_visit)
