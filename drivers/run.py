@@ -204,7 +204,7 @@ def upload_mission(gcs: ScriptedGcs, scenario: Scenario, timeout_s: float = 10.0
         lat, lon = origin.to_global(north, east)
         items.append((lat, lon, -down, dialect.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, scenario.mission_hold_s))
     target = (gcs.target, dialect.MAV_COMP_ID_AUTOPILOT1)
-    gcs.link.send(dialect.MAVLink_mission_count_message(*target, len(items), dialect.MAV_MISSION_TYPE_MISSION, 0))
+    gcs.link.send(dialect.MAVLink_mission_count_message(*target, len(items), dialect.MAV_MISSION_TYPE_MISSION))
     sent = set()
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:

@@ -143,6 +143,9 @@ def test_a_mission_uploaded_by_the_ground_station_is_flown_in_auto(tmp_path):
     eta = run.result.eta_ned
     for waypoint in scenario.mission:
         assert np.min(np.linalg.norm(eta[:, 0:3] - np.array(waypoint), axis=1)) < 1.0, waypoint
-    # and flew them in order
-    first_visit = [int(np.argmax(np.linalg.norm(eta[:, 0:3] - np.array(wp), axis=1) < 1.0)) for wp in scenario.mission]
-    assert first_visit == sorted(first_visit)
+    # and flew them in order: each is first reached after the one before it
+    k = 0
+    for waypoint in scenario.mission:
+        near = np.flatnonzero(np.linalg.norm(eta[k:, 0:3] - np.array(waypoint), axis=1) < 0.5)
+        assert near.size, (waypoint, k)
+        k += int(near[0])
