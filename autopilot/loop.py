@@ -288,6 +288,8 @@ class Autopilot:
             for capability, kinds in _CAPABILITY_KINDS.items():
                 self._capability_sensors[capability] = [s.name for s in navigation.config.sensors if s.kind in kinds]
         self.guided_target: np.ndarray | None = None
+        #: more pre-arm checks from the edges (an ESC that is silent): each returns why not, or None
+        self.arming_checks: list[Callable[[], str | None]] = []
 
     # ----------------------------------------------------------------------------------
     # operator commands (from a ground station, or a scripted run)
@@ -306,6 +308,10 @@ class Autopilot:
         if self.armed:
             return True, "already armed"
         if not force and self.params["ARMING_CHECK"] >= 1:
+            for check in self.arming_checks:
+                reason = check()
+                if reason:
+                    return False, reason
             missing = MODE_NEEDS[self.mode] - self._capabilities
             if missing:
                 return False, f"arming refused: no {', '.join(sorted(missing))} for {self.mode.name}"

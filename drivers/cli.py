@@ -126,7 +126,12 @@ def _cmd_sim(args: argparse.Namespace) -> int:
         from dataclasses import replace
 
         scenario = replace(scenario, duration_s=args.duration)
-    sim = Simulator(scenario, args.hil, tlog_path=args.tlog, truth_rate_hz=args.truth_rate)
+    links = None
+    if args.links:
+        from drivers.can.links import load_links
+
+        links = load_links(args.links)
+    sim = Simulator(scenario, args.hil, tlog_path=args.tlog, truth_rate_hz=args.truth_rate, links=links)
     result = None
     try:
         result = sim.run_realtime(speed=args.speed) if args.realtime else sim.run_lockstep(reply_timeout_s=args.reply_timeout)
@@ -148,7 +153,12 @@ def _cmd_pilot(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.scenario)
     law = args.law or scenario.control.laws[0]
-    pilot = Pilot(scenario, law, hil=args.hil, gcs=args.gcs, params_path=args.params, hil_tlog=args.hil_tlog, gcs_tlog=args.gcs_tlog)
+    links = None
+    if args.links:
+        from drivers.can.links import load_links
+
+        links = load_links(args.links)
+    pilot = Pilot(scenario, law, hil=args.hil, gcs=args.gcs, params_path=args.params, hil_tlog=args.hil_tlog, gcs_tlog=args.gcs_tlog, links=links)
     install_signal_handlers(pilot)
     print(f"pilot: {scenario.name}, law {law}; HIL {args.hil}, GCS {args.gcs}", flush=True)
     try:
@@ -177,7 +187,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     law = args.law or scenario.control.laws[0]
     out_dir = Path(args.out) if args.out else Path("out") / f"run-{scenario.name}-{datetime.now(timezone.utc):%Y%m%dT%H%M%SZ}"
     print(f"run: {scenario.name} ({scenario.duration_s:g} s, step {scenario.step_s:g} s), law {law}, two processes over UDP MAVLink", flush=True)
-    run = run_two_process(args.scenario, scenario, law, out_dir)
+    run = run_two_process(args.scenario, scenario, law, out_dir, links=args.links)
     files = write_report(scenario, [run.result], out_dir)
     print("\n".join(summary_lines(all_rows(scenario, [run.result]))))
     est = estimation_metrics(run.result)
@@ -324,6 +334,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--duration", type=float, help="override the scenario's duration (s)")
     sim.add_argument("--truth", metavar="NPZ", help="write the true state here at the end")
     sim.add_argument("--tlog", metavar="FILE", help="tlog of the HIL link as the simulator sees it")
+    sim.add_argument("--links", metavar="LINKS", help="links config (configs/links/NAME.toml or a path): e.g. sitl-can puts the thrusters on DroneCAN")
     sim.add_argument("--truth-rate", type=float, default=10.0, help="HIL_STATE_QUATERNION rate (Hz; at most one per step; default 10)")
     sim.add_argument("--reply-timeout", type=float, default=10.0, help="lockstep: give up after this long without an answer (s)")
     sim.set_defaults(func=_cmd_sim)
@@ -343,6 +354,7 @@ def build_parser() -> argparse.ArgumentParser:
     pilot.add_argument("--hil-tlog", metavar="FILE")
     pilot.add_argument("--gcs-tlog", metavar="FILE")
     pilot.add_argument("--duration", type=float, help="stop after this many wall seconds")
+    pilot.add_argument("--links", metavar="LINKS", help="links config (configs/links or configs/deploy NAME, or a path): thrusters and sensors on CAN")
     pilot.set_defaults(func=_cmd_pilot)
 
     run = sub.add_parser(
@@ -354,6 +366,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("scenario")
     run.add_argument("--law", help="control law (default: the scenario's first)")
     run.add_argument("--out", metavar="DIR", help="output folder (default: a new folder under out/)")
+    run.add_argument("--links", metavar="LINKS", help="links config for both processes, e.g. sitl-can: thrusters on DroneCAN (udp_multicast)")
     run.set_defaults(func=_cmd_run)
 
     lst = sub.add_parser("list", help="list the vehicles and scenarios in configs/")

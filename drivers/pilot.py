@@ -91,6 +91,7 @@ class Pilot:
         gcs_tlog: str | Path | None = None,
         clock=time.monotonic,
         log=print,
+        links=None,
     ):
         self.scenario = scenario
         self.clock = clock
@@ -116,6 +117,14 @@ class Pilot:
             gcs_log = TlogWriter(gcs_tlog, time.time) if gcs_tlog else None
             self.gcs = UdpLink(gcs, system_id=VEHICLE_SYSTEM_ID, component_id=dialect.MAV_COMP_ID_AUTOPILOT1, tlog=gcs_log)
         self.record = _Record(self.autopilot.actuation.layout.n)
+        self.esc = None
+        if links is not None and links.thrusters == "can":
+            from drivers.can.thrusters import PilotEscLink
+
+            self.esc = PilotEscLink(links, self.autopilot.actuation.layout.n, scenario.step_s, clock=clock)
+            self.autopilot.arming_checks.append(self.esc.arming_check)
+            self.server.esc_telemetry = lambda: self.esc.telemetry
+        self._hil_beat_at = -1e9
         self.cycles = 0
         self.cycle_s: list[float] = []
         self._stop = False
@@ -162,6 +171,8 @@ class Pilot:
             started = time.perf_counter()
             self._t_control = tick
             out = self.autopilot.cycle(tick, link_t=now)
+            if self.esc is not None:  # thrusters on CAN: the HIL message then only closes the step
+                self.esc.command(self.cycles, out.commands.raw_command)
             self._last_actuator = self.hil.send(hil_actuator_controls(tick, out.commands.normalised, armed=out.armed, lockstep=True))
             self.cycle_s.append(time.perf_counter() - started)
             self.cycles += 1
@@ -202,6 +213,12 @@ class Pilot:
             now = self.clock()
             if ends is not None and now >= ends:
                 break
+            if self.esc is not None:
+                self.esc.poll(now)
+                if self.cycles == 0 and self.hil.peer is not None and now - self._hil_beat_at >= 0.5:
+                    # before the first frame, tell the plant whether we are armed (it waits for it)
+                    self._hil_beat_at = now
+                    self.hil.send(self.server.heartbeat())
             if self.gcs is not None:
                 if self.cycles and self.cycles % 100 == 0:
                     self.server.load_permille = int(1000 * np.median(self.cycle_s[-100:]) / self.scenario.step_s)
@@ -242,10 +259,15 @@ class Pilot:
         if self.gcs is not None:
             out |= {"gcs_link": self.gcs.counters.as_dict(), "gcs_parser": self.gcs.parser.counters.as_dict(), "gcs": self.server.counters.as_dict(),
                     "params": self.server.params.counters.as_dict(), "missions": self.server.missions.counters.as_dict()}
+        if self.esc is not None:
+            out |= {"can_bus": self.esc.link.counters.as_dict(), "dronecan": self.esc.node.counters.as_dict(),
+                    "escs": {"commands_sent": self.esc.commands_sent, "unknown_nodes": self.esc.unknown_nodes}}
         return out
 
     def close(self) -> None:
         self.hil.close()
+        if self.esc is not None:
+            self.esc.close()
         if self.gcs is not None:
             self.gcs.close()
 

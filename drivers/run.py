@@ -131,6 +131,7 @@ def run_two_process(
     timeout_s: float = 600.0,
     log=print,
     on_running: Callable[[dict[str, tuple[str, int]]], None] | None = None,
+    links: str | None = None,
 ) -> TwoProcessRun:
     """Fly ``law`` on ``scenario`` (``scenario_arg`` is how the processes load it) as two
     processes; ``on_running`` is called with the pilot's addresses ({"hil": ..., "gcs": ...})
@@ -153,6 +154,13 @@ def run_two_process(
         "--params", str(files["params"]),
     ]
     sim_cmd = _cli() + ["sim", scenario_arg, "--hil", f"udpout:127.0.0.1:{hil_port}", "--truth", str(files["truth"])]
+    can_thrusters = False
+    if links is not None:
+        from drivers.can.links import load_links
+
+        can_thrusters = load_links(links).thrusters == "can"
+        pilot_cmd += ["--links", links]
+        sim_cmd += ["--links", links]
     started = time.perf_counter()
     pilot = subprocess.Popen(pilot_cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     sim = None
@@ -160,11 +168,23 @@ def run_two_process(
         gcs.wait_for("HEARTBEAT", 60.0, lambda m: m.get_srcSystem() == gcs.target)
         if scenario.mission:
             upload_mission(gcs, scenario)
-        for what, result in (("AUTO", gcs.set_mode(Mode.AUTO)), ("arm", gcs.arm(True))):
-            if result != dialect.MAV_RESULT_ACCEPTED:
-                raise RunError(f"the vehicle refused {what} (result {result}); it said: {gcs.texts[-3:]}")
+        if gcs.set_mode(Mode.AUTO) != dialect.MAV_RESULT_ACCEPTED:
+            raise RunError(f"the vehicle refused AUTO; it said: {gcs.texts[-3:]}")
+        if can_thrusters:
+            # the plant's ESCs must be heard on the bus before the vehicle arms; the plant waits
+            # for the armed heartbeat before its first step, so the run is still deterministic
+            sim = subprocess.Popen(sim_cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+            arm_until = time.monotonic() + 60.0
+            while (result := gcs.arm(True)) != dialect.MAV_RESULT_ACCEPTED:
+                if time.monotonic() > arm_until or sim.poll() is not None:
+                    raise RunError(f"the vehicle would not arm (result {result}); it said: {gcs.texts[-3:]}")
+                gcs.pump(0.5)
+        else:
+            if (result := gcs.arm(True)) != dialect.MAV_RESULT_ACCEPTED:
+                raise RunError(f"the vehicle refused to arm (result {result}); it said: {gcs.texts[-3:]}")
         log(f"run: vehicle armed in AUTO; simulating {scenario.duration_s:g} s in lockstep")
-        sim = subprocess.Popen(sim_cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        if sim is None:
+            sim = subprocess.Popen(sim_cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         if on_running is not None:
             on_running({"hil": ("127.0.0.1", hil_port), "gcs": gcs.link.peer})
         deadline = time.monotonic() + timeout_s

@@ -27,6 +27,7 @@ from autopilot.timebase import usec
 from drivers.mavlink.frames import AHRS_COMPONENT, FrameEncoder
 from drivers.mavlink.hil import Origin, actuator_command
 from drivers.mavlink.link import UdpLink
+from drivers.mavlink.protocol import dialect
 from drivers.mavlink.tlog import TlogWriter
 from sitl.scenario import Scenario
 from sitl.vehicle_sim import SimulatedVehicle
@@ -81,7 +82,15 @@ def origin_of(scenario: Scenario) -> Origin:
 class Simulator:
     """One simulated vehicle on a HIL link (``endpoint``, e.g. ``udpout:127.0.0.1:14560``)."""
 
-    def __init__(self, scenario: Scenario, endpoint: str, *, tlog_path: str | Path | None = None, truth_rate_hz: float = 10.0):
+    def __init__(
+        self,
+        scenario: Scenario,
+        endpoint: str,
+        *,
+        tlog_path: str | Path | None = None,
+        truth_rate_hz: float = 10.0,
+        links=None,
+    ):
         check_hil_scenario(scenario)
         self.scenario = scenario
         self.vehicle = SimulatedVehicle(scenario)
@@ -105,6 +114,11 @@ class Simulator:
         self.pwm = np.empty((n, layout.n))
         self.armed = np.zeros(n, dtype=bool)
         self.k = 0
+        self.can = None
+        if links is not None and links.thrusters == "can":
+            from drivers.can.thrusters import SimEscNodes
+
+            self.can = SimEscNodes(links, layout, scenario.step_s)
 
     def _pwm(self, command) -> np.ndarray:
         n = self.vehicle.layout.n
@@ -134,7 +148,30 @@ class Simulator:
             self.vehicle.advance(wrench)
         self.k += 1
 
+    def wait_for_armed(self, timeout_s: float = 120.0) -> None:
+        """Before the first frame (thrusters on CAN): heartbeat on the HIL link and announce
+        the ESCs on the bus until the autopilot heartbeats armed, so that it can see its ESCs
+        and arm before the run's clock starts."""
+        end = time.monotonic() + timeout_s
+        beat_at = -1e9
+        while time.monotonic() < end:
+            now = time.monotonic()
+            if now - beat_at >= 0.5:
+                self.link.send(dialect.MAVLink_heartbeat_message(dialect.MAV_TYPE_GENERIC, dialect.MAV_AUTOPILOT_INVALID, 0, 0, dialect.MAV_STATE_STANDBY, 3))
+                if self.can is not None:
+                    self.can.announce(self.vehicle.bank.thrust_n)
+                beat_at = now
+            if self.can is not None:
+                self.can.poll(0.0)
+                self.can.commands = 0
+            for msg in self.link.recv(0.05):
+                if msg.get_type() == "HEARTBEAT" and msg.base_mode & dialect.MAV_MODE_FLAG_SAFETY_ARMED:
+                    return
+        raise SimError(f"the autopilot did not arm within {timeout_s:g} s")
+
     def run_lockstep(self, *, reply_timeout_s: float = 10.0, resend_s: float = 0.25, spin_s: float = 0.002) -> SimResult:
+        if self.can is not None:
+            self.wait_for_armed()
         started = time.perf_counter()
         for _ in range(self.scenario.steps + 1):
             frame_usec, datagram = self._frame()
@@ -155,7 +192,14 @@ class Simulator:
                         self.link.send_bytes(datagram)  # the same bytes: a resend, not a new frame
                         self.counters.resent += 1
             self.counters.commands += 1
-            self._apply(self._pwm(command), command.armed)
+            if self.can is None:
+                self._apply(self._pwm(command), command.armed)
+                continue
+            t = self.vehicle.t
+            if self.k % self.can.every == 0 and not self.can.wait_command(t, reply_timeout_s):
+                raise SimError(f"no RawCommand on CAN for the frame at t = {t:.3f} s in {reply_timeout_s:g} s")
+            self._apply(self.can.escs.pwm_us(t), command.armed)
+            self.can.publish(self.vehicle.bank.thrust_n, t, t)
         return self._result(started)
 
     def run_realtime(self, *, actuator_timeout_s: float = 0.5, speed: float = 1.0, clock=time.monotonic, sleep=time.sleep) -> SimResult:
@@ -175,6 +219,12 @@ class Simulator:
                     command = actuator_command(msg)
                     command_at = clock()
                     self.counters.commands += 1
+            if self.can is not None:  # the ESCs keep their own timeout
+                t = self.vehicle.t
+                self.can.poll(t)
+                self._apply(self.can.escs.pwm_us(t), True)
+                self.can.publish(self.vehicle.bank.thrust_n, t, t)
+                continue
             if command is None or clock() - command_at > actuator_timeout_s:
                 self.counters.neutral_steps += 1
                 self._apply(self.neutral.copy(), False)
@@ -205,3 +255,5 @@ class Simulator:
 
     def close(self) -> None:
         self.link.close()
+        if self.can is not None:
+            self.can.close()

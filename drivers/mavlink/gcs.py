@@ -109,6 +109,8 @@ class GroundStationServer:
         self._next_due: dict[int, float] = {}
         self._manual_at: float | None = None
         self._manual_timeout = manual_timeout_s
+        self.esc_telemetry: Callable[[], dict] | None = None  # index → drivers.can EscTelemetry
+        self._esc_at = -1e9
         self.sensors_present = 0
         self.load_permille = 0
         self.link_errors = 0
@@ -318,6 +320,9 @@ class GroundStationServer:
             self.autopilot.set_manual(ManualInput())  # sticks lost: centred, as ArduSub's pilot-input failsafe
             self._manual_at = None
         out = self.missions.poll(now_s)
+        if self.esc_telemetry is not None and now_s - self._esc_at >= 0.2:
+            self._esc_at = now_s
+            out.extend(esc_telemetry_messages(self.esc_telemetry()))
         for msg_id, rate in self.rates_hz.items():
             if rate <= 0.0:
                 continue
@@ -422,6 +427,39 @@ class GroundStationServer:
         return dialect.MAVLink_sys_status_message(
             present, enabled, health, min(1000, self.load_permille), UINT16_MAX, -1, -1, self.link_drop_rate, self.link_errors, 0, 0, 0, 0, 0, 0, 0
         )
+
+
+_ESC_MESSAGES = (
+    dialect.MAVLink_esc_telemetry_1_to_4_message,
+    dialect.MAVLink_esc_telemetry_5_to_8_message,
+    dialect.MAVLink_esc_telemetry_9_to_12_message,
+)
+
+
+def esc_telemetry_messages(telemetry: dict) -> list:
+    """ESC telemetry as ArduPilot (and so ArduSub) sends it: ``ESC_TELEMETRY_1_TO_4`` and
+    ``5_TO_8`` (temperature °C, voltage cV, current cA, rpm), which QGroundControl and
+    MAVProxy show; groups of four with no ESC heard are not sent."""
+    out = []
+    for group, cls in enumerate(_ESC_MESSAGES):
+        escs = [telemetry.get(4 * group + i) for i in range(4)]
+        if not any(escs):
+            continue
+
+        def u16(v: float) -> int:
+            return int(max(0, min(65535, round(v))))
+
+        out.append(
+            cls(
+                [int(max(0, min(255, round(e.temperature_c)))) if e else 0 for e in escs],
+                [u16(e.voltage_v * 100.0) if e else 0 for e in escs],
+                [u16(e.current_a * 100.0) if e else 0 for e in escs],
+                [0] * 4,
+                [u16(abs(e.rpm)) if e else 0 for e in escs],
+                [u16(e.error_count) if e else 0 for e in escs],
+            )
+        )
+    return out
 
 
 def _below_surface(waypoints):

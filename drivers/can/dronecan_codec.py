@@ -1,0 +1,255 @@
+"""DroneCAN messages on our CAN frames, with the ``dronecan`` package's DSDL definitions and
+transfer layer: no field is bit-packed by hand here.
+
+:class:`DroneCanNode` turns a message into the frames of one transfer (single- or
+multi-frame: transfer CRC, toggle bit, 5-bit transfer ID per data type, all by
+``dronecan.transport``) and reassembles received frames into messages, counting malformed
+transfers, unknown data types and our own echoes. The functions below build the messages
+the bridge sends and turn the ones it receives into our types:
+
+- out: ``uavcan.equipment.esc.RawCommand`` (thrusters, ±8191), ``uavcan.protocol.NodeStatus``;
+- in: ``uavcan.equipment.esc.Status`` (per ESC: rpm, voltage, current, temperature, errors),
+  ``NodeStatus`` of the others, ``uavcan.equipment.air_data.StaticPressure`` /
+  ``StaticTemperature`` (depth) and ``uavcan.equipment.ahrs.Solution`` (attitude and rates),
+  as the same samples the estimator takes from MAVLink.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import dronecan
+import numpy as np
+from dronecan import transport
+
+from autopilot.model.thrust_curve import RAW_COMMAND_MAX
+from autopilot.estimation.samples import AttitudeSample, GyroSample, PressureSample
+from drivers.can.bus import CanFrame
+
+RAW_COMMAND = "uavcan.equipment.esc.RawCommand"
+ESC_STATUS = "uavcan.equipment.esc.Status"
+NODE_STATUS = "uavcan.protocol.NodeStatus"
+STATIC_PRESSURE = "uavcan.equipment.air_data.StaticPressure"
+STATIC_TEMPERATURE = "uavcan.equipment.air_data.StaticTemperature"
+AHRS_SOLUTION = "uavcan.equipment.ahrs.Solution"
+
+#: transfer priorities (0 highest, 31 lowest): commands first, housekeeping last
+PRIORITY = {RAW_COMMAND: 8, ESC_STATUS: 16, STATIC_PRESSURE: 16, STATIC_TEMPERATURE: 20, AHRS_SOLUTION: 12, NODE_STATUS: 24}
+
+#: NodeStatus health and mode values (uavcan.protocol.NodeStatus)
+HEALTH_OK, HEALTH_WARNING, HEALTH_ERROR, HEALTH_CRITICAL = 0, 1, 2, 3
+MODE_OPERATIONAL, MODE_INITIALIZATION, MODE_MAINTENANCE = 0, 1, 2
+
+
+def message(type_name: str, **fields):
+    """A DroneCAN message of ``type_name`` (e.g. ``uavcan.equipment.esc.RawCommand``)."""
+    return dronecan.TYPENAMES[type_name](**fields)
+
+
+def type_name(payload) -> str:
+    return dronecan.get_dronecan_data_type(payload).full_name
+
+
+@dataclass(frozen=True)
+class Received:
+    """One reassembled transfer: who sent it, its type's full name, the message."""
+
+    source_node_id: int
+    type_name: str
+    payload: Any
+    timestamp_s: float
+
+
+@dataclass
+class NodeCounters:
+    transfers: int = 0
+    frames_in: int = 0
+    malformed: int = 0
+    unknown_type: int = 0
+    own: int = 0
+    anonymous: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return dict(self.__dict__)
+
+
+@dataclass
+class DroneCanNode:
+    """Our node on the bus: transfer IDs out, reassembly in."""
+
+    node_id: int
+    counters: NodeCounters = field(default_factory=NodeCounters)
+    ignore_sources: frozenset[int] = frozenset()  # other nodes of this process (their echoes)
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.node_id <= 127:
+            raise ValueError(f"a DroneCAN node id is 1..127, got {self.node_id}")
+        self._transfer_ids: dict[int, int] = {}
+        self._rx = transport.TransferManager()
+        self._rx_count = 0
+
+    def encode(self, payload, *, priority: int | None = None) -> list[CanFrame]:
+        """The frames of one broadcast transfer of ``payload`` from this node."""
+        data_type = dronecan.get_dronecan_data_type(payload)
+        dtid = data_type.default_dtid
+        tid = self._transfer_ids.get(dtid, 0)
+        self._transfer_ids[dtid] = (tid + 1) % 32
+        prio = PRIORITY.get(data_type.full_name, 16) if priority is None else priority
+        transfer = transport.Transfer(transfer_id=tid, source_node_id=self.node_id, payload=payload, transfer_priority=prio)
+        return [CanFrame(f.message_id, bytes(f.bytes)) for f in transfer.to_frames()]
+
+    def decode(self, frame: CanFrame) -> Received | None:
+        """Feed one frame; the message when it completes a transfer, else None."""
+        c = self.counters
+        c.frames_in += 1
+        if not frame.data:
+            c.malformed += 1
+            return None
+        source = frame.can_id & 0x7F
+        if source == self.node_id or source in self.ignore_sources:
+            c.own += 1  # our own frames, looped back (udp_multicast delivers them)
+            return None
+        if source == 0:
+            c.anonymous += 1  # anonymous (node-ID allocation): not for us
+            return None
+        frames = self._rx.receive_frame(transport.Frame(frame.can_id, frame.data, ts_monotonic=frame.timestamp_s))
+        self._rx_count += 1
+        if self._rx_count % 256 == 0:
+            self._rx.remove_inactive_transfers(timeout=1.0)  # a transfer whose end never came
+        if not frames:
+            return None
+        transfer = transport.Transfer()
+        try:
+            transfer.from_frames(frames)
+        except transport.TransferError as exc:
+            if "Unrecognised" in str(exc):
+                c.unknown_type += 1
+            else:
+                c.malformed += 1
+            return None
+        except (ValueError, IndexError, KeyError, dronecan.UAVCANException):
+            c.malformed += 1
+            return None
+        if transfer.service_not_message:
+            c.unknown_type += 1  # services are not served here
+            return None
+        c.transfers += 1
+        return Received(transfer.source_node_id, type_name(transfer.payload), transfer.payload, frame.timestamp_s)
+
+
+# --------------------------------------------------------------------------------------
+# out
+
+
+def raw_command(raw: np.ndarray | list[int]):
+    """RawCommand for the thrusters in order (ESC index = position), clipped to ±8191."""
+    values = [int(max(-RAW_COMMAND_MAX, min(RAW_COMMAND_MAX, int(v)))) for v in np.asarray(raw).tolist()]
+    if len(values) > 20:
+        raise ValueError(f"RawCommand carries at most 20 ESCs, got {len(values)}")
+    return message(RAW_COMMAND, cmd=values)
+
+
+def node_status(uptime_s: float, *, health: int = HEALTH_OK, mode: int = MODE_OPERATIONAL, vendor_code: int = 0):
+    return message(NODE_STATUS, uptime_sec=int(uptime_s), health=health, mode=mode, sub_mode=0, vendor_specific_status_code=vendor_code)
+
+
+def esc_status(index: int, *, rpm: float, voltage_v: float, current_a: float, temperature_k: float, power_pct: float, error_count: int = 0):
+    return message(
+        ESC_STATUS,
+        error_count=int(error_count),
+        voltage=float(voltage_v),
+        current=float(current_a),
+        temperature=float(temperature_k),
+        rpm=int(round(rpm)),
+        power_rating_pct=int(max(0, min(127, round(power_pct)))),
+        esc_index=int(index),
+    )
+
+
+def static_pressure(pressure_pa: float, variance_pa2: float = 400.0):
+    return message(STATIC_PRESSURE, static_pressure=float(pressure_pa), static_pressure_variance=float(variance_pa2))
+
+
+def ahrs_solution(t_usec: int, rpy_rad: np.ndarray, rates_body: np.ndarray):
+    return message(
+        AHRS_SOLUTION,
+        timestamp=message("uavcan.Timestamp", usec=int(t_usec)),
+        orientation_xyzw=quaternion_xyzw(*(float(v) for v in rpy_rad)),
+        angular_velocity=[float(v) for v in rates_body],
+        linear_acceleration=[0.0, 0.0, 0.0],
+    )
+
+
+def quaternion_xyzw(phi: float, theta: float, psi: float) -> list[float]:
+    """Body-to-NED quaternion (x, y, z, w) of the zyx Euler angles."""
+    cr, sr = math.cos(phi / 2), math.sin(phi / 2)
+    cp, sp = math.cos(theta / 2), math.sin(theta / 2)
+    cy, sy = math.cos(psi / 2), math.sin(psi / 2)
+    w = cr * cp * cy + sr * sp * sy
+    x = sr * cp * cy - cr * sp * sy
+    y = cr * sp * cy + sr * cp * sy
+    z = cr * cp * sy - sr * sp * cy
+    return [x, y, z, w]
+
+
+def euler_from_xyzw(x: float, y: float, z: float, w: float) -> np.ndarray:
+    """zyx Euler angles (roll, pitch, yaw) of a quaternion, normalised first."""
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    if not n > 0.0 or not math.isfinite(n):
+        raise ValueError("quaternion of zero or non-finite norm")
+    x, y, z, w = x / n, y / n, z / n, w / n
+    phi = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    theta = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    psi = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return np.array([phi, theta, psi])
+
+
+# --------------------------------------------------------------------------------------
+# in
+
+
+@dataclass(frozen=True)
+class EscTelemetry:
+    """One ESC's esc.Status, SI (temperature in °C as ground stations show it)."""
+
+    node_id: int
+    index: int
+    rpm: int
+    voltage_v: float
+    current_a: float
+    temperature_c: float
+    power_pct: int
+    error_count: int
+    t: float
+
+
+def esc_telemetry(received: Received, t: float) -> EscTelemetry:
+    p = received.payload
+    return EscTelemetry(received.source_node_id, int(p.esc_index), int(p.rpm), float(p.voltage), float(p.current),
+                        float(p.temperature) - 273.15, int(p.power_rating_pct), int(p.error_count), t)
+
+
+def samples_from(received: Received, t_arrival: float, *, delays_s: dict[str, float], names: dict[str, str]) -> list:
+    """The estimator's samples in a CAN sensor message. StaticPressure carries no time: it is
+    dated by its arrival less the sensor's configured delay; ahrs.Solution by its own
+    timestamp when it has one."""
+    p = received.payload
+    out = []
+    if received.type_name == STATIC_PRESSURE and "pressure" in names:
+        value = float(p.static_pressure)
+        if math.isfinite(value):
+            out.append(PressureSample(t_arrival - delays_s.get("pressure", 0.0), value, names["pressure"]))
+    elif received.type_name == AHRS_SOLUTION:
+        t = p.timestamp.usec / 1e6 if p.timestamp.usec else t_arrival - delays_s.get("ahrs", 0.0)
+        q = [float(v) for v in p.orientation_xyzw]
+        if "ahrs" in names and all(math.isfinite(v) for v in q):
+            try:
+                out.append(AttitudeSample(t, euler_from_xyzw(*q), names["ahrs"]))
+            except ValueError:
+                pass
+        rates = np.array([float(v) for v in p.angular_velocity])
+        if "gyro" in names and rates.shape == (3,) and np.all(np.isfinite(rates)):
+            out.append(GyroSample(t, rates, names["gyro"]))
+    return out
