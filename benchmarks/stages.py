@@ -174,6 +174,6 @@ def estimation() -> list[Measurement]:
     return rows
 
 
-from benchmarks import sitl_mavlink  # noqa: E402  (issue 5's stages)
+from benchmarks import can, sitl_mavlink  # noqa: E402  (issue 5's and 6's stages)
 
-STAGES = [plant_step, law_evaluation, compare_wall, allocation, estimation, *sitl_mavlink.STAGES]
+STAGES = [plant_step, law_evaluation, compare_wall, allocation, estimation, *sitl_mavlink.STAGES, *can.STAGES]

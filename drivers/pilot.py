@@ -102,7 +102,16 @@ class Pilot:
         names: dict[str, str] = {}
         for spec in nav.config.sensors:
             names.setdefault(spec.kind, spec.name)
-        self.decoder = FrameDecoder(self.origin, names, sensor_delays(scenario))
+        # sensors the links put on CAN are not read from the HIL link
+        on_can = set()
+        if links is not None:
+            if links.sensors["pressure"] == "can":
+                on_can.add("pressure")
+            if links.sensors["ahrs"] == "can":
+                on_can |= {"ahrs", "gyro"}  # ahrs.Solution carries both
+        self.can_names = {k: v for k, v in names.items() if k in on_can}
+        self.delays = {s.kind: s.latency_s for s in scenario.estimation.sensors}
+        self.decoder = FrameDecoder(self.origin, {k: v for k, v in names.items() if k not in on_can}, sensor_delays(scenario))
         self._t_control = 0.0
         hil_log = TlogWriter(hil_tlog, lambda: self._t_control) if hil_tlog else None
         # the plant is system 1 (it simulates this vehicle); nobody else may take the HIL link
@@ -118,12 +127,15 @@ class Pilot:
             self.gcs = UdpLink(gcs, system_id=VEHICLE_SYSTEM_ID, component_id=dialect.MAV_COMP_ID_AUTOPILOT1, tlog=gcs_log)
         self.record = _Record(self.autopilot.actuation.layout.n)
         self.esc = None
-        if links is not None and links.thrusters == "can":
+        self.can_thrusters = links is not None and links.thrusters == "can"
+        self._can_sensor_msgs: list = []
+        if links is not None and links.uses_can:
             from drivers.can.thrusters import PilotEscLink
 
             self.esc = PilotEscLink(links, self.autopilot.actuation.layout.n, scenario.step_s, clock=clock)
-            self.autopilot.arming_checks.append(self.esc.arming_check)
-            self.server.esc_telemetry = lambda: self.esc.telemetry
+            if self.can_thrusters:
+                self.autopilot.arming_checks.append(self.esc.arming_check)
+                self.server.esc_telemetry = lambda: self.esc.telemetry
         self._hil_beat_at = -1e9
         self.cycles = 0
         self.cycle_s: list[float] = []
@@ -165,13 +177,20 @@ class Pilot:
             self._pending.extend(samples)
             if tick is None:
                 continue
+            if self.esc is not None and self.can_names:  # CAN sensors: dated by this tick, their arrival
+                from drivers.can.dronecan_codec import samples_from
+
+                self._can_sensor_msgs.extend(self.esc.poll(now))
+                for got in self._can_sensor_msgs:
+                    self._pending.extend(samples_from(got, tick, delays_s=self.delays, names=self.can_names))
+                self._can_sensor_msgs.clear()
             # the frame's samples arrived with it: at its time
             self.autopilot.push(self._pending, tick)
             self._pending.clear()
             started = time.perf_counter()
             self._t_control = tick
             out = self.autopilot.cycle(tick, link_t=now)
-            if self.esc is not None:  # thrusters on CAN: the HIL message then only closes the step
+            if self.can_thrusters:  # thrusters on CAN: the HIL message then only closes the step
                 self.esc.command(self.cycles, out.commands.raw_command)
             self._last_actuator = self.hil.send(hil_actuator_controls(tick, out.commands.normalised, armed=out.armed, lockstep=True))
             self.cycle_s.append(time.perf_counter() - started)
@@ -214,8 +233,8 @@ class Pilot:
             if ends is not None and now >= ends:
                 break
             if self.esc is not None:
-                self.esc.poll(now)
-                if self.cycles == 0 and self.hil.peer is not None and now - self._hil_beat_at >= 0.5:
+                self._can_sensor_msgs.extend(self.esc.poll(now))
+                if self.can_thrusters and self.cycles == 0 and self.hil.peer is not None and now - self._hil_beat_at >= 0.5:
                     # before the first frame, tell the plant whether we are armed (it waits for it)
                     self._hil_beat_at = now
                     self.hil.send(self.server.heartbeat())

@@ -115,10 +115,17 @@ class Simulator:
         self.armed = np.zeros(n, dtype=bool)
         self.k = 0
         self.can = None
+        self.can_sensors = None
         if links is not None and links.thrusters == "can":
             from drivers.can.thrusters import SimEscNodes
 
             self.can = SimEscNodes(links, layout, scenario.step_s)
+        if links is not None and "can" in links.sensors.values():
+            from drivers.can.bus import CanLink
+            from drivers.can.thrusters import SimCanSensors
+
+            bus = self.can.link if self.can is not None else CanLink(links.can)
+            self.can_sensors = SimCanSensors(bus, links.sensors["pressure"] == "can", links.sensors["ahrs"] == "can")
 
     def _pwm(self, command) -> np.ndarray:
         n = self.vehicle.layout.n
@@ -131,6 +138,10 @@ class Simulator:
         v = self.vehicle
         t = v.t
         samples = v.sense()
+        if self.can_sensors is not None:  # on the bus first: they arrive before the frame's tick
+            on_can = [s for s in samples if self.can_sensors.takes(s)]
+            self.can_sensors.publish(on_can)
+            samples = [s for s in samples if not self.can_sensors.takes(s)]
         k = self.k
         self.t[k], self.eta[k], self.nu[k] = t, v.eta_ned, v.nu_body
         datagram = self.link.send_many(self.encoder.encode(t, samples, v.eta_ned, v.nu_body))
@@ -257,3 +268,5 @@ class Simulator:
         self.link.close()
         if self.can is not None:
             self.can.close()
+        elif self.can_sensors is not None:
+            self.can_sensors.link.close()

@@ -29,9 +29,12 @@ from drivers.can.dronecan_codec import (
     esc_status,
     esc_telemetry,
     node_status,
+    ahrs_solution,
     raw_command,
-    samples_from,
+    static_pressure,
 )
+from autopilot.estimation.samples import AttitudeSample, GyroSample, PressureSample
+from autopilot.timebase import usec
 from drivers.can.links import LinksConfig
 from sitl.esc import SimulatedEscs
 
@@ -69,9 +72,10 @@ class PilotEscLink:
         self.commands_sent += 1
         return True
 
-    def poll(self, now: float, *, t_control: float | None = None, delays_s=None, names=None) -> list:
-        """Read the bus: ESC telemetry and liveness; the CAN sensors' samples (if ``names``)."""
-        samples = []
+    def poll(self, now: float) -> list:
+        """Read the bus: ESC telemetry and liveness; the CAN sensor messages that came (to be
+        dated and turned into samples by the caller at its next control period)."""
+        sensors = []
         if now - self._status_at >= 1.0:
             self.link.send(self.node.encode(node_status(now - self.started)))
             self._status_at = now
@@ -88,9 +92,9 @@ class PilotEscLink:
                 if got.type_name == ESC_STATUS:
                     tel = esc_telemetry(got, now)
                     self.telemetry[tel.index] = tel
-            elif got.type_name in (STATIC_PRESSURE, AHRS_SOLUTION) and names:
-                samples.extend(samples_from(got, now if t_control is None else t_control, delays_s=delays_s or {}, names=names))
-        return samples
+            elif got.type_name in (STATIC_PRESSURE, AHRS_SOLUTION):
+                sensors.append(got)
+        return sensors
 
     def silent(self, now: float) -> list[int]:
         limit = self.links.esc_silent_s
@@ -102,6 +106,42 @@ class PilotEscLink:
 
     def close(self) -> None:
         self.link.close()
+
+
+#: the simulator's CAN sensor nodes
+PRESSURE_NODE_ID = 30
+AHRS_NODE_ID = 31
+
+
+@dataclass
+class SimCanSensors:
+    """The plant's depth sensor and AHRS as DroneCAN nodes (when the links put them on CAN)."""
+
+    link: CanLink
+    pressure: bool
+    ahrs: bool
+
+    def __post_init__(self) -> None:
+        self.pressure_node = DroneCanNode(PRESSURE_NODE_ID)
+        self.ahrs_node = DroneCanNode(AHRS_NODE_ID)
+
+    def takes(self, sample) -> bool:
+        return (self.pressure and isinstance(sample, PressureSample)) or (self.ahrs and isinstance(sample, (AttitudeSample, GyroSample)))
+
+    def publish(self, samples: list) -> None:
+        """Send the samples this step delivered that belong on CAN."""
+        if self.pressure:
+            for s in samples:
+                if isinstance(s, PressureSample):
+                    self.link.send(self.pressure_node.encode(static_pressure(s.pressure_pa)))
+        if self.ahrs:
+            attitude = next((s for s in samples if isinstance(s, AttitudeSample)), None)
+            gyro = next((s for s in samples if isinstance(s, GyroSample)), None)
+            if attitude is not None or gyro is not None:
+                t = attitude.t if attitude is not None else gyro.t
+                rpy = attitude.rpy_rad if attitude is not None else np.full(3, np.nan)
+                rates = gyro.rates_body if gyro is not None else np.full(3, np.nan)
+                self.link.send(self.ahrs_node.encode(ahrs_solution(usec(t), rpy, rates)))
 
 
 @dataclass

@@ -11,6 +11,7 @@ and pilot processes, host-local), sensors and ground station on MAVLink.
 
 from __future__ import annotations
 
+import ast
 import os
 import signal
 import subprocess
@@ -141,3 +142,21 @@ def test_killing_the_pilot_stops_the_thrusters_within_the_esc_timeout(tmp_path):
             proc.wait()
         gcs.close()
         listener.close()
+
+
+def test_mixed_links_sensors_and_thrusters_on_can(short_scenario, hil_run, tmp_path):
+    """Depth (StaticPressure) and attitude and rates (ahrs.Solution) on CAN too: the filter
+    takes them as it takes the HIL ones. ahrs.Solution is float16 (about 0.03° here, against
+    the AHRS's 0.3° noise), so the tracking agrees to 0.5 %."""
+    scenario = load_scenario(short_scenario)
+    links = links_file(tmp_path)
+    links.write_text(links.read_text().replace('pressure = "hil"', 'pressure = "can"').replace('ahrs = "hil"', 'ahrs = "can"'))
+    run = run_two_process(str(short_scenario), scenario, "computed-torque", tmp_path / "mixed", log=lambda *_: None, links=str(links))
+    for a, b in zip(axis_metrics(run.result, scenario.metrics, scenario.control.axes), axis_metrics(hil_run.result, scenario.metrics, scenario.control.axes)):
+        if a.axis in ("x", "y", "z"):
+            assert a.rms == pytest.approx(b.rms, rel=5e-3), a.axis
+    est = run.result.estimation
+    assert np.sqrt(np.mean((est.eta_ned[200:, 2] - run.result.eta_ned[200:, 2]) ** 2)) < 0.02  # depth from the CAN pressure
+    counters = ast.literal_eval(next(line for line in run.pilot_output.splitlines() if line.startswith("pilot: counters "))[len("pilot: counters ") :])
+    assert counters["dronecan"]["transfers"] > 2 * scenario.duration_s * 20  # pressure 20 Hz + AHRS 50 Hz + ESC status
+    assert counters["dronecan"]["malformed"] == 0

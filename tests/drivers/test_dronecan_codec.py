@@ -1,0 +1,503 @@
+"""DroneCAN on our frames, checked against what does not share our code: the ``dronecan``
+package's own receiving side (used directly here), frames derived by hand from the DroneCAN
+specification, and a CRC written here. Then the malformed, foreign and echoed frames a bus
+carries: counted, never raised, and the next good transfer still decodes."""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import dronecan
+import numpy as np
+import pytest
+from dronecan import transport
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from autopilot.estimation.samples import AttitudeSample, GyroSample, PressureSample
+from drivers.can.bus import CanFrame
+from drivers.can.dronecan_codec import (
+    AHRS_SOLUTION,
+    ESC_STATUS,
+    HEALTH_WARNING,
+    MODE_MAINTENANCE,
+    NODE_STATUS,
+    RAW_COMMAND,
+    STATIC_PRESSURE,
+    DroneCanNode,
+    Received,
+    ahrs_solution,
+    esc_status,
+    esc_telemetry,
+    euler_from_xyzw,
+    node_status,
+    quaternion_xyzw,
+    raw_command,
+    samples_from,
+    static_pressure,
+)
+
+PROPERTY = settings(max_examples=100, deadline=None, derandomize=True)
+EIGHT = [8191, -8191, 0, 1, -1, 4096, -4096, 1234]
+
+
+# --------------------------------------------------------------------------------------
+# independent references
+
+
+def dronecan_receive(frames: list[CanFrame]) -> list[transport.Transfer]:
+    """Our frames through the dronecan package's own reassembly and decoding."""
+    manager = transport.TransferManager()
+    out = []
+    for f in frames:
+        done = manager.receive_frame(transport.Frame(f.can_id, f.data))
+        if done:
+            transfer = transport.Transfer()
+            transfer.from_frames(done)
+            out.append(transfer)
+    return out
+
+
+def crc16_ccitt_false(data: bytes, crc: int = 0xFFFF) -> int:
+    """CRC-16/CCITT-FALSE: polynomial 0x1021, MSB first, no reflection, no final xor."""
+    for byte in data:
+        crc ^= byte << 8
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x1021) if crc & 0x8000 else crc << 1
+            crc &= 0xFFFF
+    return crc
+
+
+def pack_int14_tao(values: list[int]) -> bytes:
+    """A DSDL ``int14[<=20]`` as the last field (tail array optimisation: no length prefix).
+
+    DroneCAN writes bits MSB first; a value wider than 8 bits goes little-endian: its low 8
+    bits, then its remaining top bits (6 here). Padded with zero bits to a whole byte."""
+    bits = ""
+    for v in values:
+        u = v & 0x3FFF  # two's complement in 14 bits
+        bits += format(u & 0xFF, "08b") + format(u >> 8, "06b")
+    bits += "0" * (-len(bits) % 8)
+    return bytes(int(bits[i:i + 8], 2) for i in range(0, len(bits), 8))
+
+
+def unpack_int14_tao(payload: bytes) -> list[int]:
+    bits = "".join(format(b, "08b") for b in payload)
+    out = []
+    for i in range(len(bits) // 14):  # padding is < 8 bits, so never a whole element
+        chunk = bits[14 * i:14 * i + 14]
+        u = int(chunk[:8], 2) | int(chunk[8:], 2) << 8
+        out.append(u - 0x4000 if u & 0x2000 else u)
+    return out
+
+
+def reassembled_payload(frames: list[CanFrame]) -> bytes:
+    return b"".join(f.data[:-1] for f in frames)
+
+
+def f16(x: float) -> float:
+    return float(np.float16(x))
+
+
+def test_the_reference_crc_is_ccitt_false():
+    assert crc16_ccitt_false(b"123456789") == 0x29B1  # the catalogue check value
+
+
+def test_the_reference_packer_is_its_own_inverse():
+    rng = np.random.default_rng(7)
+    for n in range(1, 21):
+        values = [int(v) for v in rng.integers(-8192, 8192, n)]
+        assert unpack_int14_tao(pack_int14_tao(values)) == values
+
+
+# --------------------------------------------------------------------------------------
+# frames derived by hand
+
+
+def test_single_esc_raw_command_matches_the_hand_derived_frame():
+    # RawCommand is data type id 1030 = 0x406 (DSDL file 1030.RawCommand.uavcan).
+    # Message frame, 29-bit ID: priority 8 << 24 | 0x406 << 8 | service bit 0 << 7 | node 10
+    #   = 0x08000000 | 0x00040600 | 0x0A = 0x0804060A.
+    # Payload: cmd is the last (only) field, int14[<=20] -> TAO, no length prefix.
+    #   1000 = 0x03E8 in 14 bits; low byte 0xE8 = 11101000, top 6 bits 0b000011;
+    #   stream 11101000 000011|00 (pad) -> 0xE8 0x0C.
+    # One frame (2 bytes <= 7): no CRC; tail = start 0x80 | end 0x40 | toggle 0 | tid 0 = 0xC0.
+    assert dronecan.TYPENAMES[RAW_COMMAND].default_dtid == 1030
+    frames = DroneCanNode(10).encode(raw_command([1000]), priority=8)
+    assert frames == [CanFrame(0x0804060A, bytes([0xE8, 0x0C, 0xC0]))]
+
+
+def test_two_esc_raw_command_matches_the_hand_derived_frame():
+    # second transfer of the type from this node: tid 1, tail 0xC1.
+    # -1000 in 14 bits: 0x4000 - 1000 = 15384 = 0x3C18; low 0x18 = 00011000, top 6 = 111100.
+    # stream: 11101000 000011 00011000 111100 (28 bits) + 0000
+    #   -> 11101000 00001100 01100011 11000000 = E8 0C 63 C0
+    node = DroneCanNode(10)
+    node.encode(raw_command([0]))
+    assert node.encode(raw_command([1000, -1000])) == [CanFrame(0x0804060A, bytes([0xE8, 0x0C, 0x63, 0xC0, 0xC1]))]
+
+
+def test_node_status_matches_the_hand_derived_frame():
+    # NodeStatus, data type id 341 = 0x155, priority 24 by default, node 10:
+    #   24 << 24 | 0x155 << 8 | 10 = 0x1801550A.
+    # uint32 uptime_sec 5 -> 05 00 00 00; uint2 health 1, uint3 mode 2, uint3 sub_mode 0
+    #   -> 01 010 000 = 0x50; uint16 vendor code 0xBEEF little-endian -> EF BE; tail 0xC0.
+    assert dronecan.TYPENAMES[NODE_STATUS].default_dtid == 341
+    frames = DroneCanNode(10).encode(node_status(5.9, health=HEALTH_WARNING, mode=MODE_MAINTENANCE, vendor_code=0xBEEF))
+    assert frames == [CanFrame(0x1801550A, bytes([0x05, 0, 0, 0, 0x50, 0xEF, 0xBE, 0xC0]))]
+
+
+def test_eight_esc_command_is_a_three_frame_transfer_with_the_spec_crc():
+    node = DroneCanNode(10)
+    node.encode(raw_command([0]))  # so that this is transfer id 1
+    frames = node.encode(raw_command(EIGHT))
+    payload = pack_int14_tao(EIGHT)
+    assert len(payload) == 14  # 8 * 14 bits
+    signature = dronecan.TYPENAMES[RAW_COMMAND].get_data_type_signature()
+    crc = crc16_ccitt_false(signature.to_bytes(8, "little") + payload)
+    # CRC (little-endian) then the payload, 7 bytes per frame: 7 + 7 + 2
+    assert reassembled_payload(frames) == bytes([crc & 0xFF, crc >> 8]) + payload
+    assert [len(f.data) for f in frames] == [8, 8, 3]
+    tails = [f.data[-1] for f in frames]
+    assert [t & 0x80 for t in tails] == [0x80, 0, 0]  # start
+    assert [t & 0x40 for t in tails] == [0, 0, 0x40]  # end
+    assert [t & 0x20 for t in tails] == [0, 0x20, 0]  # toggle 0, 1, 0
+    assert [t & 0x1F for t in tails] == [1, 1, 1]
+    assert {f.can_id for f in frames} == {0x0804060A}
+
+
+def test_transfer_ids_count_mod_32_per_data_type():
+    node = DroneCanNode(10)
+    raw_tids, status_tids = [], []
+    for i in range(40):
+        raw_tids.append(node.encode(raw_command([i]))[0].data[-1] & 0x1F)
+        if i % 3 == 0:
+            status_tids.append(node.encode(node_status(i))[0].data[-1] & 0x1F)
+    assert raw_tids == [i % 32 for i in range(40)]
+    assert status_tids == list(range(len(status_tids)))  # its own count, not RawCommand's
+
+
+def test_priority_goes_in_the_top_five_bits():
+    node = DroneCanNode(10)
+    assert node.encode(raw_command([1]))[0].can_id >> 24 == 8  # commands first
+    assert node.encode(node_status(1))[0].can_id >> 24 == 24
+    assert node.encode(raw_command([1]), priority=31)[0].can_id >> 24 == 31
+
+
+# --------------------------------------------------------------------------------------
+# decoded by the dronecan package's own receiving side
+
+
+@PROPERTY
+@given(st.lists(st.integers(-8191, 8191), min_size=1, max_size=20), st.integers(1, 127))
+def test_raw_commands_decode_with_the_dronecan_package(values, node_id):
+    frames = DroneCanNode(node_id).encode(raw_command(values))
+    payload_len = math.ceil(14 * len(values) / 8)
+    assert len(frames) == (1 if payload_len <= 7 else math.ceil((payload_len + 2) / 7))
+    (transfer,) = dronecan_receive(frames)
+    assert list(transfer.payload.cmd) == values
+    assert (transfer.source_node_id, transfer.transfer_priority, transfer.transfer_id) == (node_id, 8, 0)
+    assert transfer.data_type_id == 1030 and not transfer.service_not_message
+    # and by hand: the payload is the DSDL packing (after the CRC when multi-frame)
+    body = reassembled_payload(frames)[0 if len(frames) == 1 else 2:]
+    assert unpack_int14_tao(body) == values
+
+
+def test_eight_esc_command_decodes_with_the_dronecan_package():
+    (transfer,) = dronecan_receive(DroneCanNode(10).encode(raw_command(EIGHT)))
+    assert list(transfer.payload.cmd) == EIGHT
+
+
+def test_raw_command_saturates_and_refuses_more_than_twenty():
+    (transfer,) = dronecan_receive(DroneCanNode(10).encode(raw_command(np.array([9000, -9000, 8191, -8192]))))
+    assert list(transfer.payload.cmd) == [8191, -8191, 8191, -8191]
+    with pytest.raises(ValueError, match="20"):
+        raw_command([0] * 21)
+
+
+def test_node_ids_outside_1_to_127_are_refused():
+    for bad in (0, 128, -1):
+        with pytest.raises(ValueError):
+            DroneCanNode(bad)
+
+
+def test_node_status_round_trips():
+    msg = node_status(123456.7, health=HEALTH_WARNING, mode=MODE_MAINTENANCE, vendor_code=0xBEEF)
+    frames = DroneCanNode(20).encode(msg)
+    (t,) = dronecan_receive(frames)
+    p = t.payload
+    assert (p.uptime_sec, p.health, p.mode, p.sub_mode, p.vendor_specific_status_code) == (123456, 1, 2, 0, 0xBEEF)
+    received = DroneCanNode(10).decode(frames[0])
+    assert received.type_name == NODE_STATUS and received.source_node_id == 20
+
+
+def test_esc_status_round_trips_within_float16():
+    msg = esc_status(3, rpm=-3465.4, voltage_v=15.7, current_a=23.83, temperature_k=305.07, power_pct=87.6, error_count=70000)
+    frames = DroneCanNode(23).encode(msg)
+    assert len(frames) > 1
+    (t,) = dronecan_receive(frames)
+    p = t.payload
+    assert (p.esc_index, p.rpm, p.power_rating_pct, p.error_count) == (3, -3465, 88, 70000)
+    assert (p.voltage, p.current, p.temperature) == (f16(15.7), f16(23.83), f16(305.07))
+    node = DroneCanNode(10)
+    received = [r for r in (node.decode(f) for f in frames) if r is not None]
+    assert [r.type_name for r in received] == [ESC_STATUS]
+    telemetry = esc_telemetry(received[0], t=4.5)
+    assert (telemetry.node_id, telemetry.index, telemetry.rpm, telemetry.error_count, telemetry.t) == (23, 3, -3465, 70000, 4.5)
+    assert telemetry.temperature_c == pytest.approx(f16(305.07) - 273.15)
+    assert telemetry.current_a == f16(23.83) and telemetry.power_pct == 88
+
+
+def test_static_pressure_round_trips():
+    frames = DroneCanNode(30).encode(static_pressure(201_325.5, variance_pa2=400.0))
+    (t,) = dronecan_receive(frames)
+    assert t.payload.static_pressure == float(np.float32(201_325.5))
+    assert t.payload.static_pressure_variance == 400.0
+    assert t.data_type_id == dronecan.TYPENAMES[STATIC_PRESSURE].default_dtid
+
+
+def test_ahrs_solution_round_trips_within_float16():
+    rpy = np.array([0.1, -0.25, 2.0])
+    rates = np.array([0.05, -0.3, 1.2])
+    frames = DroneCanNode(40).encode(ahrs_solution(12_345_678, rpy, rates))
+    (t,) = dronecan_receive(frames)
+    p = t.payload
+    assert p.timestamp.usec == 12_345_678
+    assert [float(v) for v in p.orientation_xyzw] == [f16(v) for v in quaternion_xyzw(*rpy)]
+    assert [float(v) for v in p.angular_velocity] == [f16(v) for v in rates]
+    np.testing.assert_allclose(euler_from_xyzw(*p.orientation_xyzw), rpy, atol=2e-3)
+
+
+# --------------------------------------------------------------------------------------
+# attitude conventions
+
+
+def rotation_zyx(phi, theta, psi):
+    cx, sx, cy, sy, cz, sz = math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta), math.cos(psi), math.sin(psi)
+    rx = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
+    ry = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
+    rz = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
+    return rz @ ry @ rx
+
+
+def rotation_of_xyzw(x, y, z, w):
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+angle = st.floats(-math.pi, math.pi)
+pitch = st.floats(-1.5, 1.5)
+
+
+@PROPERTY
+@given(angle, pitch, angle)
+def test_quaternion_is_the_body_to_ned_rotation_of_the_euler_angles(phi, theta, psi):
+    q = quaternion_xyzw(phi, theta, psi)
+    assert math.isclose(sum(v * v for v in q), 1.0, rel_tol=1e-12)
+    np.testing.assert_allclose(rotation_of_xyzw(*q), rotation_zyx(phi, theta, psi), atol=1e-12)
+    back = euler_from_xyzw(*(3.0 * v for v in q))  # any scale: normalised first
+    np.testing.assert_allclose(rotation_zyx(*back), rotation_zyx(phi, theta, psi), atol=1e-9)
+    assert abs(back[1] - theta) < 1e-9
+
+
+def test_a_zero_or_non_finite_quaternion_is_refused():
+    for q in ((0.0, 0.0, 0.0, 0.0), (math.nan, 0.0, 0.0, 1.0)):
+        with pytest.raises(ValueError):
+            euler_from_xyzw(*q)
+
+
+# --------------------------------------------------------------------------------------
+# samples for the estimator
+
+NAMES = {"pressure": "depth0", "ahrs": "ahrs0", "gyro": "gyro0"}
+
+
+def received(payload, type_name, source=40):
+    return Received(source, type_name, payload, 0.0)
+
+
+def test_static_pressure_is_dated_by_arrival_less_its_delay():
+    (s,) = samples_from(received(static_pressure(150_000.0), STATIC_PRESSURE), 10.0, delays_s={"pressure": 0.05}, names=NAMES)
+    assert s == PressureSample(pytest.approx(9.95), 150_000.0, "depth0")
+    assert samples_from(received(static_pressure(150_000.0), STATIC_PRESSURE), 10.0, delays_s={}, names={}) == []
+    assert samples_from(received(static_pressure(math.nan), STATIC_PRESSURE), 10.0, delays_s={}, names=NAMES) == []
+
+
+def test_ahrs_solution_gives_attitude_and_rates_at_its_own_timestamp():
+    rpy, rates = np.array([0.2, -0.1, -2.5]), np.array([0.01, 0.02, -0.03])
+    out = samples_from(received(ahrs_solution(7_250_000, rpy, rates), AHRS_SOLUTION), 99.0, delays_s={"ahrs": 0.5}, names=NAMES)
+    att, gyro = out
+    assert isinstance(att, AttitudeSample) and isinstance(gyro, GyroSample)
+    assert att.t == gyro.t == 7.25 and (att.sensor, gyro.sensor) == ("ahrs0", "gyro0")
+    # the message holds float16 (a DSDL message value is cast when set)
+    np.testing.assert_allclose(att.rpy_rad, rpy, atol=2e-3)
+    np.testing.assert_array_equal(gyro.rates_body, [f16(v) for v in rates])
+
+
+def test_ahrs_solution_without_timestamp_is_dated_by_arrival():
+    msg = ahrs_solution(0, np.zeros(3), np.zeros(3))
+    out = samples_from(received(msg, AHRS_SOLUTION), 20.0, delays_s={"ahrs": 0.02}, names=NAMES)
+    assert [s.t for s in out] == [pytest.approx(19.98)] * 2
+
+
+def test_ahrs_solution_with_a_bad_quaternion_still_gives_rates():
+    for q in ([0.0, 0.0, 0.0, 0.0], [math.nan, 0.0, 0.0, 1.0]):
+        msg = ahrs_solution(1_000_000, np.zeros(3), np.array([0.1, 0.2, 0.3]))
+        msg.orientation_xyzw = q
+        out = samples_from(received(msg, AHRS_SOLUTION), 2.0, delays_s={}, names=NAMES)
+        assert [type(s) for s in out] == [GyroSample]
+
+
+# --------------------------------------------------------------------------------------
+# what a bus carries besides good transfers: counted, never raised
+
+
+@pytest.fixture
+def steady_clock(monkeypatch):
+    """dronecan dates partial transfers with time.monotonic; a fixed clock keeps the
+    reassembly independent of how fast the test runs."""
+    clock = SimpleNamespace(now=1000.0)
+    monkeypatch.setattr(transport, "time", SimpleNamespace(monotonic=lambda: clock.now))
+    return clock
+
+
+def decode_all(node, frames):
+    return [r for r in (node.decode(f) for f in frames) if r is not None]
+
+
+def esc_frames(source=20, values=EIGHT):
+    return DroneCanNode(source).encode(raw_command(values))
+
+
+def assert_still_decodes(node):
+    got = decode_all(node, esc_frames(source=21, values=[1, 2, 3, 4, 5, 6, 7, 8]))
+    assert [list(r.payload.cmd) for r in got] == [[1, 2, 3, 4, 5, 6, 7, 8]]
+
+
+def test_empty_frame_is_malformed():
+    node = DroneCanNode(10)
+    assert node.decode(CanFrame(0x0804060A | 20, b"")) is None
+    assert node.counters.malformed == 1
+    assert_still_decodes(node)
+
+
+def test_bad_transfer_crc_is_malformed():
+    node = DroneCanNode(10)
+    frames = esc_frames()
+    frames[1] = CanFrame(frames[1].can_id, bytes([frames[1].data[0] ^ 0x01]) + frames[1].data[1:])
+    assert decode_all(node, frames) == []
+    assert node.counters.malformed == 1 and node.counters.transfers == 0
+    assert_still_decodes(node)
+
+
+def test_a_repeated_middle_frame_breaks_the_toggle_and_is_malformed():
+    node = DroneCanNode(10)
+    f = esc_frames()
+    assert decode_all(node, [f[0], f[1], f[1], f[2]]) == []
+    assert node.counters.malformed == 1
+    assert_still_decodes(node)
+
+
+def test_a_middle_frame_without_its_start_is_ignored_and_harmless():
+    node = DroneCanNode(10)
+    f = esc_frames()
+    assert decode_all(node, [f[1], f[2]]) == []
+    assert node.counters.transfers == 0 and node.counters.frames_in == 2
+    assert_still_decodes(node)
+
+
+@pytest.mark.xfail(strict=True, reason="DroneCanNode.decode drops a continuation frame whose start frame "
+                   "never came (TransferManager.receive_frame returns None) without counting it: only "
+                   "frames_in moves, malformed stays 0")
+def test_a_middle_frame_without_its_start_is_counted_as_malformed():
+    node = DroneCanNode(10)
+    f = esc_frames()
+    decode_all(node, [f[1], f[2]])
+    assert node.counters.malformed == 2
+
+
+def test_truncated_single_frame_is_malformed():
+    node = DroneCanNode(10)
+    (good,) = DroneCanNode(20).encode(node_status(5))
+    assert node.decode(CanFrame(good.can_id, good.data[:2] + good.data[-1:])) is None
+    assert node.decode(CanFrame(good.can_id, good.data[-1:])) is None  # a tail byte and nothing else
+    assert node.counters.malformed == 2
+    assert_still_decodes(node)
+
+
+def test_unknown_data_type_and_services_are_counted_as_unknown():
+    node = DroneCanNode(10)
+    unknown_dtid = 999
+    assert (unknown_dtid, dronecan.dsdl.CompoundType.KIND_MESSAGE) not in dronecan.DATATYPES
+    assert node.decode(CanFrame(16 << 24 | unknown_dtid << 8 | 20, b"\x01\xc0")) is None
+    # a GetNodeInfo request (service 1) to us: service bit 7, request bit 15, destination 10
+    assert node.decode(CanFrame(16 << 24 | 1 << 16 | 1 << 15 | 10 << 8 | 0x80 | 20, b"\xc0")) is None
+    assert node.counters.unknown_type == 2
+    assert_still_decodes(node)
+
+
+def test_our_own_echoes_and_anonymous_frames_are_counted_and_dropped():
+    node = DroneCanNode(10)
+    ours = DroneCanNode(10).encode(raw_command(EIGHT))
+    assert decode_all(node, ours) == []
+    assert node.counters.own == 3
+    # anonymous message (node-ID allocation, source 0): priority 30, discriminator 0x155, dtid 1
+    assert node.decode(CanFrame(30 << 24 | 0x155 << 10 | 1 << 8 | 0, b"\x00\xc0")) is None
+    assert node.counters.anonymous == 1
+    assert_still_decodes(node)
+
+
+def test_echoes_of_the_other_nodes_of_this_process_are_counted_as_own():
+    # the simulator's ESC nodes share one bus link: each listener drops all of their echoes
+    node = DroneCanNode(20, ignore_sources=frozenset({20, 21}))
+    assert decode_all(node, esc_frames(source=21)) == []
+    assert node.counters.own == 3
+    got = decode_all(node, esc_frames(source=10, values=[9]))
+    assert [list(r.payload.cmd) for r in got] == [[9]]
+
+
+def test_interleaved_transfers_from_two_nodes_both_decode():
+    node = DroneCanNode(10)
+    a = esc_frames(source=20, values=EIGHT)
+    b = esc_frames(source=21, values=[-v for v in EIGHT])
+    got = decode_all(node, [x for pair in zip(a, b) for x in pair])
+    assert {r.source_node_id: list(r.payload.cmd) for r in got} == {20: EIGHT, 21: [-v for v in EIGHT]}
+
+
+def test_random_frames_never_raise(steady_clock):
+    message_dtids = sorted(k[0] for k in dronecan.DATATYPES if k[1] == dronecan.dsdl.CompoundType.KIND_MESSAGE)
+    for seed in range(3):
+        rng = np.random.default_rng(seed)
+        node = DroneCanNode(10)
+        for _ in range(1500):
+            kind = int(rng.integers(3))
+            if kind == 0:
+                can_id = int(rng.integers(0, 1 << 29))
+            else:  # a known type from a random node: exercises the DSDL decoders
+                can_id = int(rng.integers(32)) << 24 | int(rng.choice(message_dtids)) << 8 | int(rng.integers(1, 128))
+            data = bytes(rng.integers(0, 256, int(rng.integers(0, 9)), dtype=np.uint8))
+            if kind == 2 and data:  # a single-frame transfer: decoded, not just buffered
+                data = data[:-1] + bytes([0xC0 | (data[-1] & 0x1F)])
+            node.decode(CanFrame(can_id, data))
+        c = node.counters
+        assert c.frames_in == 1500 and c.malformed > 0 and c.transfers > 0
+        assert_still_decodes(node)
+
+
+@pytest.mark.xfail(strict=True, raises=RuntimeError, reason="DroneCanNode.decode calls dronecan's "
+                   "TransferManager.remove_inactive_transfers every 256 frames, and that deletes from "
+                   "active_transfers while iterating its keys: once a partial transfer (its last frame lost) "
+                   "is older than 1 s, decode raises 'RuntimeError: dictionary changed size during iteration'")
+def test_a_transfer_whose_end_never_came_is_dropped_without_raising(steady_clock):
+    node = DroneCanNode(10)
+    node.decode(esc_frames()[0])  # the rest of this transfer is lost
+    steady_clock.now += 5.0
+    sender = DroneCanNode(21)
+    for _ in range(300):  # past the 256-frame housekeeping
+        node.decode(sender.encode(node_status(1))[0])
+    assert node.counters.transfers == 300
+    assert_still_decodes(node)
