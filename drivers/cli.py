@@ -61,6 +61,10 @@ class _Progress:
             self.shown = False
 
 
+DEFAULT_PILOT_HIL = "udpin:127.0.0.1:14560"
+DEFAULT_PILOT_GCS = "udpout:127.0.0.1:14550"
+
+
 def _cmd_compare(args: argparse.Namespace) -> int:
     from sitl.metrics import actuator_metrics, estimation_metrics
     from sitl.report import all_rows, seed_claims, summary_lines, write_report
@@ -158,7 +162,11 @@ def _cmd_pilot(args: argparse.Namespace) -> int:
         from drivers.can.links import load_links
 
         links = load_links(args.links)
-    pilot = Pilot(scenario, law, hil=args.hil, gcs=args.gcs, params_path=args.params, hil_tlog=args.hil_tlog, gcs_tlog=args.gcs_tlog, links=links)
+    # endpoints: the command line's, else the links file's, else the defaults
+    hil = args.hil or (links.hil if links is not None and links.hil else DEFAULT_PILOT_HIL)
+    gcs = args.gcs or (links.gcs if links is not None and links.gcs else DEFAULT_PILOT_GCS)
+    args.hil, args.gcs = hil, gcs
+    pilot = Pilot(scenario, law, hil=hil, gcs=gcs, params_path=args.params, hil_tlog=args.hil_tlog, gcs_tlog=args.gcs_tlog, links=links)
     install_signal_handlers(pilot)
     print(f"pilot: {scenario.name}, law {law}; HIL {args.hil}, GCS {args.gcs}", flush=True)
     try:
@@ -347,8 +355,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     pilot.add_argument("scenario")
     pilot.add_argument("--law", help="control law (default: the scenario's first); also the CTL_LAW parameter")
-    pilot.add_argument("--hil", default="udpin:127.0.0.1:14560", help="HIL link endpoint (default udpin:127.0.0.1:14560)")
-    pilot.add_argument("--gcs", default="udpout:127.0.0.1:14550", help="GCS link endpoint (default udpout:127.0.0.1:14550, where QGroundControl listens)")
+    pilot.add_argument("--hil", help=f"HIL link endpoint (default: the links file's, else {DEFAULT_PILOT_HIL})")
+    pilot.add_argument("--gcs", help=f"GCS link endpoint (default: the links file's, else {DEFAULT_PILOT_GCS}, where QGroundControl listens)")
     pilot.add_argument("--params", metavar="FILE", help="parameter file (.parm), loaded at start and written on every change")
     pilot.add_argument("--record", metavar="NPZ", help="write the autopilot's record here at exit")
     pilot.add_argument("--hil-tlog", metavar="FILE")

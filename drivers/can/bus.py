@@ -170,5 +170,7 @@ class CanLink:
 
 
 def _is_buffer_full(exc: can.CanOperationError) -> bool:
-    code = getattr(exc, "error_code", None)
-    return code in (errno.ENOBUFS, errno.EAGAIN) or "No buffer space" in str(exc) or "full" in str(exc).lower()
+    """ENOBUFS or EAGAIN, as SocketCAN reports them (``error_code``) or as udp_multicast does
+    (the OSError as the cause)."""
+    codes = {getattr(exc, "error_code", None), getattr(exc.__cause__, "errno", None)}
+    return bool(codes & {errno.ENOBUFS, errno.EAGAIN}) or "No buffer space" in str(exc) or "buffer full" in str(exc).lower()

@@ -17,6 +17,7 @@ the bridge sends and turn the ones it receives into our types:
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -90,6 +91,16 @@ class DroneCanNode:
         self._rx = transport.TransferManager()
         self._rx_count = 0
 
+    def _drop_stale_transfers(self, timeout_s: float) -> None:
+        """Forget transfers whose end never came. (dronecan's own remove_inactive_transfers
+        deletes from the dict it iterates over, and raises once there is one to remove.)"""
+        stamps = self._rx.active_transfer_timestamps
+        now = time.monotonic()
+        for key in [k for k, t in stamps.items() if now - t > timeout_s]:
+            self._rx.active_transfers.pop(key, None)
+            stamps.pop(key, None)
+            self.counters.malformed += 1
+
     def encode(self, payload, *, priority: int | None = None) -> list[CanFrame]:
         """The frames of one broadcast transfer of ``payload`` from this node."""
         data_type = dronecan.get_dronecan_data_type(payload)
@@ -114,10 +125,14 @@ class DroneCanNode:
         if source == 0:
             c.anonymous += 1  # anonymous (node-ID allocation): not for us
             return None
-        frames = self._rx.receive_frame(transport.Frame(frame.can_id, frame.data, ts_monotonic=frame.timestamp_s))
+        dc_frame = transport.Frame(frame.can_id, frame.data, ts_monotonic=frame.timestamp_s)
+        if not dc_frame.start_of_transfer and dc_frame.transfer_key not in self._rx.active_transfers:
+            c.malformed += 1  # the middle or end of a transfer whose start we never saw
+            return None
+        frames = self._rx.receive_frame(dc_frame)
         self._rx_count += 1
         if self._rx_count % 256 == 0:
-            self._rx.remove_inactive_transfers(timeout=1.0)  # a transfer whose end never came
+            self._drop_stale_transfers(1.0)
         if not frames:
             return None
         transfer = transport.Transfer()
@@ -144,8 +159,9 @@ class DroneCanNode:
 
 
 def raw_command(raw: np.ndarray | list[int]):
-    """RawCommand for the thrusters in order (ESC index = position), clipped to ±8191."""
-    values = [int(max(-RAW_COMMAND_MAX, min(RAW_COMMAND_MAX, int(v)))) for v in np.asarray(raw).tolist()]
+    """RawCommand for the thrusters in order (ESC index = position), rounded, clipped to
+    ±8191; NaN sent as 0 (stop)."""
+    values = [int(max(-RAW_COMMAND_MAX, min(RAW_COMMAND_MAX, round(v)))) if v == v else 0 for v in np.asarray(raw, dtype=np.float64).tolist()]
     if len(values) > 20:
         raise ValueError(f"RawCommand carries at most 20 ESCs, got {len(values)}")
     return message(RAW_COMMAND, cmd=values)

@@ -19,8 +19,8 @@
     channel = "239.74.163.2"
     node_id = 10                  # the pilot's node id
 
-    [mavlink]
-    hil = "udpin:127.0.0.1:14560" # the pilot's HIL endpoint (absent on a vehicle without a plant)
+    [mavlink]                     # the pilot's endpoints when its command line gives none
+    hil = "udpin:127.0.0.1:14560" # the sensor link (a plant's HIL, or a flight controller's)
     gcs = "udpout:127.0.0.1:14550"
 """
 

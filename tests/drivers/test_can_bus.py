@@ -371,12 +371,6 @@ class _SocketWithFullBuffer:
         return getattr(self._sock, name)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="bus._is_buffer_full misses udp_multicast's full buffer: python-can raises "
-    "CanOperationError('failed to send via socket') with error_code=None and the OSError(ENOBUFS) "
-    "only as __cause__, so the frame is dropped (send_failed) without any retry",
-)
 def test_udp_multicast_full_socket_buffer_is_retried(udp_pair):
     pilot_link, esc_link, _ = udp_pair
     multicast = pilot_link.bus._multicast

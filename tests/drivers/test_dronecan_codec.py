@@ -410,9 +410,6 @@ def test_a_middle_frame_without_its_start_is_ignored_and_harmless():
     assert_still_decodes(node)
 
 
-@pytest.mark.xfail(strict=True, reason="DroneCanNode.decode drops a continuation frame whose start frame "
-                   "never came (TransferManager.receive_frame returns None) without counting it: only "
-                   "frames_in moves, malformed stays 0")
 def test_a_middle_frame_without_its_start_is_counted_as_malformed():
     node = DroneCanNode(10)
     f = esc_frames()
@@ -488,10 +485,6 @@ def test_random_frames_never_raise(steady_clock):
         assert_still_decodes(node)
 
 
-@pytest.mark.xfail(strict=True, raises=RuntimeError, reason="DroneCanNode.decode calls dronecan's "
-                   "TransferManager.remove_inactive_transfers every 256 frames, and that deletes from "
-                   "active_transfers while iterating its keys: once a partial transfer (its last frame lost) "
-                   "is older than 1 s, decode raises 'RuntimeError: dictionary changed size during iteration'")
 def test_a_transfer_whose_end_never_came_is_dropped_without_raising(steady_clock):
     node = DroneCanNode(10)
     node.decode(esc_frames()[0])  # the rest of this transfer is lost
