@@ -121,6 +121,15 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     return 0
 
 
+def _links(args: argparse.Namespace):
+    """The ``--links`` config, validated, or None."""
+    if not args.links:
+        return None
+    from drivers.can.links import load_links
+
+    return load_links(args.links)
+
+
 def _cmd_sim(args: argparse.Namespace) -> int:
     from drivers.sim import Simulator
     from sitl.scenario import load_scenario
@@ -130,11 +139,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
         from dataclasses import replace
 
         scenario = replace(scenario, duration_s=args.duration)
-    links = None
-    if args.links:
-        from drivers.can.links import load_links
-
-        links = load_links(args.links)
+    links = _links(args)
     sim = Simulator(scenario, args.hil, tlog_path=args.tlog, truth_rate_hz=args.truth_rate, links=links)
     result = None
     try:
@@ -157,11 +162,7 @@ def _cmd_pilot(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.scenario)
     law = args.law or scenario.control.laws[0]
-    links = None
-    if args.links:
-        from drivers.can.links import load_links
-
-        links = load_links(args.links)
+    links = _links(args)
     # endpoints: the command line's, else the links file's, else the defaults
     hil = args.hil or (links.hil if links is not None and links.hil else DEFAULT_PILOT_HIL)
     gcs = args.gcs or (links.gcs if links is not None and links.gcs else DEFAULT_PILOT_GCS)

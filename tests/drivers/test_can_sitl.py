@@ -30,7 +30,7 @@ from drivers.run import ScriptedGcs, free_udp_port, run_two_process
 from sitl.metrics import axis_metrics
 from sitl.scenario import load_scenario
 
-DURATION_S = 15.0
+from conftest import SHORT_DURATION_S as DURATION_S
 
 
 def links_file(tmp: Path, *, interface: str = "udp_multicast", channel: str | None = None) -> Path:
@@ -42,14 +42,6 @@ def links_file(tmp: Path, *, interface: str = "udp_multicast", channel: str | No
         text = "\n".join(lines).replace("[can]", f'[can]\ninterface = "{interface}"\nchannel = "{channel}"')
     path = tmp / "links.toml"
     path.write_text(text)
-    return path
-
-
-@pytest.fixture(scope="module")
-def short_scenario(tmp_path_factory) -> Path:
-    text = (PROJECT_CONFIGS / "scenarios" / "seed-path1-t200.toml").read_text()
-    path = tmp_path_factory.mktemp("scenario") / "seed-path1-t200-short.toml"
-    path.write_text(text.replace("duration_s = 100.0", f"duration_s = {DURATION_S}").replace("transient_s = 30.0", "transient_s = 5.0"))
     return path
 
 

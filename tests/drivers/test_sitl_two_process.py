@@ -25,16 +25,7 @@ from sitl.metrics import axis_metrics
 from sitl.runner import run_closed_loop
 from sitl.scenario import load_scenario
 
-DURATION_S = 15.0
-
-
-@pytest.fixture(scope="module")
-def short_scenario(tmp_path_factory) -> Path:
-    text = (PROJECT_CONFIGS / "scenarios" / "seed-path1-t200.toml").read_text()
-    assert "duration_s = 100.0" in text
-    path = tmp_path_factory.mktemp("scenario") / "seed-path1-t200-short.toml"
-    path.write_text(text.replace("duration_s = 100.0", f"duration_s = {DURATION_S}").replace("transient_s = 30.0", "transient_s = 5.0"))
-    return path
+from conftest import SHORT_DURATION_S as DURATION_S
 
 
 @pytest.fixture(scope="module")
