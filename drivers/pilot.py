@@ -137,6 +137,9 @@ class Pilot:
                 self.autopilot.arming_checks.append(self.esc.arming_check)
                 self.server.esc_telemetry = lambda: self.esc.telemetry
         self._hil_beat_at = -1e9
+        self._esc_check_at = -1e9
+        self._silent_escs: set[int] = set(self.esc.esc_ids) if self.esc is not None else set()
+        self._escs_seen = False
         self.cycles = 0
         self.cycle_s: list[float] = []
         self._stop = False
@@ -210,6 +213,24 @@ class Pilot:
             self._send_gcs(replies)
         return answered
 
+    def _watch_escs(self, now: float) -> None:
+        """Tell the operator when an ESC falls silent or comes back."""
+        silent = set(self.esc.silent(now))
+        if silent == self._silent_escs:
+            return
+        gone, back = sorted(silent - self._silent_escs), sorted(self._silent_escs - silent)
+        messages = []
+        if gone and self._escs_seen:
+            messages.append(statustext(dialect.MAV_SEVERITY_CRITICAL if self.autopilot.armed else dialect.MAV_SEVERITY_WARNING,
+                                       f"ESC node {', '.join(map(str, gone))} silent"))
+        if back:
+            messages.append(statustext(dialect.MAV_SEVERITY_INFO, f"ESC node {', '.join(map(str, back))} heard"))
+            self._escs_seen = True
+        self._silent_escs = silent
+        for msg in messages:
+            self.log(f"ESCs: {msg.text}")
+        self._send_gcs(messages)
+
     def _on_gcs(self, now: float) -> None:
         for msg in self.gcs.recv(0.0):
             self._send_gcs(self.server.handle(msg, now))
@@ -234,6 +255,9 @@ class Pilot:
                 break
             if self.esc is not None:
                 self._can_sensor_msgs.extend(self.esc.poll(now))
+                if self.can_thrusters and now - self._esc_check_at >= 0.5:
+                    self._esc_check_at = now
+                    self._watch_escs(now)
                 if self.can_thrusters and self.cycles == 0 and self.hil.peer is not None and now - self._hil_beat_at >= 0.5:
                     # before the first frame, tell the plant whether we are armed (it waits for it)
                     self._hil_beat_at = now

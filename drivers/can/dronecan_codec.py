@@ -9,9 +9,10 @@ the bridge sends and turn the ones it receives into our types:
 
 - out: ``uavcan.equipment.esc.RawCommand`` (thrusters, ±8191), ``uavcan.protocol.NodeStatus``;
 - in: ``uavcan.equipment.esc.Status`` (per ESC: rpm, voltage, current, temperature, errors),
-  ``NodeStatus`` of the others, ``uavcan.equipment.air_data.StaticPressure`` /
-  ``StaticTemperature`` (depth) and ``uavcan.equipment.ahrs.Solution`` (attitude and rates),
-  as the same samples the estimator takes from MAVLink.
+  ``NodeStatus`` of the others, ``uavcan.equipment.air_data.StaticPressure`` (depth) and
+  ``uavcan.equipment.ahrs.Solution`` (attitude and rates), as the same samples the estimator
+  takes from MAVLink. ``StaticTemperature`` is decoded and counted but not fused (the filter
+  takes the water density from its config, not from temperature).
 """
 
 from __future__ import annotations
@@ -186,6 +187,10 @@ def esc_status(index: int, *, rpm: float, voltage_v: float, current_a: float, te
 
 def static_pressure(pressure_pa: float, variance_pa2: float = 400.0):
     return message(STATIC_PRESSURE, static_pressure=float(pressure_pa), static_pressure_variance=float(variance_pa2))
+
+
+def static_temperature(temperature_k: float, variance_k2: float = 0.25):
+    return message(STATIC_TEMPERATURE, static_temperature=float(temperature_k), static_temperature_variance=float(variance_k2))
 
 
 def ahrs_solution(t_usec: int, rpy_rad: np.ndarray, rates_body: np.ndarray):

@@ -68,7 +68,6 @@ def test_thrusters_on_can_fly_what_the_hil_link_flies(short_scenario, hil_run, t
     links = links_file(tmp_path)
     run = run_two_process(str(short_scenario), scenario, "computed-torque", tmp_path / "can", log=lambda *_: None, links=str(links))
     _compare(run, hil_run, scenario)
-    assert any(text.startswith("arming refused: ESC node") for text in run.texts) or True  # the ESCs may already be heard
     assert "can_bus" in run.pilot_output and "'send_failed': 0" in run.pilot_output
 
 
@@ -152,3 +151,42 @@ def test_mixed_links_sensors_and_thrusters_on_can(short_scenario, hil_run, tmp_p
     counters = ast.literal_eval(next(line for line in run.pilot_output.splitlines() if line.startswith("pilot: counters "))[len("pilot: counters ") :])
     assert counters["dronecan"]["transfers"] > 2 * scenario.duration_s * 20  # pressure 20 Hz + AHRS 50 Hz + ESC status
     assert counters["dronecan"]["malformed"] == 0
+
+
+def test_no_arming_while_an_expected_esc_is_silent(tmp_path):
+    """Six ESCs expected (seed-auv); none on the bus: arming is refused, naming them. Five
+    answer: still refused, naming the sixth. All six: armed."""
+    from autopilot.allocation import ThrusterLayout
+    from drivers.can.links import load_links
+    from drivers.can.thrusters import SimEscNodes
+
+    links_path = links_file(tmp_path)
+    links = load_links(links_path)
+    layout = ThrusterLayout.from_specs(load_scenario("seed-path1-t200").vehicle.thrusters)
+    gcs = ScriptedGcs()
+    cli = [sys.executable, "-m", "drivers.cli"]
+    pilot = subprocess.Popen(cli + ["pilot", "seed-path1-t200", "--hil", f"udpin:127.0.0.1:{free_udp_port()}", "--gcs", f"udpout:127.0.0.1:{gcs.port}",
+                                    "--links", str(links_path)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    escs = SimEscNodes(links, layout, 0.01)
+    try:
+        gcs.wait_for("HEARTBEAT", 60.0)
+        assert gcs.arm(True) == dialect.MAV_RESULT_DENIED
+        gcs.pump(0.3)
+        assert any(t.startswith("arming refused: ESC node 20, 21, 22, 23, 24, 25") for t in gcs.texts), gcs.texts
+        escs.nodes = escs.nodes[:5]  # the sixth stays silent
+        for _ in range(5):
+            escs.announce(np.zeros(layout.n))
+            gcs.pump(0.2)
+        assert gcs.arm(True) == dialect.MAV_RESULT_DENIED
+        gcs.pump(0.3)
+        assert gcs.texts[-1].startswith("arming refused: ESC node 25"), gcs.texts[-3:]
+        escs.nodes = [DroneCanNode(i) for i in links.esc_ids(layout.n)]
+        for _ in range(5):
+            escs.announce(np.zeros(layout.n))
+            gcs.pump(0.2)
+        assert gcs.arm(True) == dialect.MAV_RESULT_ACCEPTED
+    finally:
+        pilot.kill()
+        pilot.wait()
+        escs.close()
+        gcs.close()

@@ -114,3 +114,17 @@ def test_guided_targets_in_each_local_frame(server):
     msg = dialect.MAVLink_set_position_target_local_ned_message(0, 1, 1, dialect.MAV_FRAME_GLOBAL_INT, mask, 1, 1, 1, 0, 0, 0, 0, 0, 0, 0, 0)
     (warning,) = server.handle(wire(msg), 0.0)
     assert warning.get_type() == "STATUSTEXT" and "frame" in warning.text
+
+
+def test_esc_telemetry_goes_out_as_ardupilots_esc_telemetry_messages():
+    from drivers.can.dronecan_codec import EscTelemetry
+    from drivers.mavlink.gcs import esc_telemetry_messages
+
+    telemetry = {i: EscTelemetry(20 + i, i, rpm=(-1) ** i * 1000 * (i + 1), voltage_v=15.8, current_a=0.5 * i, temperature_c=21.4, power_pct=10, error_count=i, t=1.0) for i in range(6)}
+    first, second = (wire(m) for m in esc_telemetry_messages(telemetry))
+    assert first.get_type() == "ESC_TELEMETRY_1_TO_4" and second.get_type() == "ESC_TELEMETRY_5_TO_8"
+    assert list(first.rpm) == [1000, 2000, 3000, 4000]  # magnitudes: the field is unsigned
+    assert list(second.rpm) == [5000, 6000, 0, 0]  # ESCs 7 and 8 not there: zeros
+    assert list(first.voltage) == [1580] * 4 and list(first.current) == [0, 50, 100, 150]  # cV, cA
+    assert list(first.temperature) == [21] * 4 and list(second.count) == [4, 5, 0, 0]
+    assert esc_telemetry_messages({}) == []
