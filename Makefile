@@ -10,7 +10,7 @@ PIP := $(BIN)/python -m pip --disable-pip-version-check
 RUN_STAMP := $(VENV)/.stamp-run
 TEST_STAMP := $(VENV)/.stamp-test
 
-.PHONY: run test bench clean
+.PHONY: run test bench golden clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -32,6 +32,9 @@ test: $(TEST_STAMP)
 
 bench: $(RUN_STAMP)
 	$(BIN)/python -m benchmarks
+
+golden: $(RUN_STAMP)
+	$(BIN)/python tests/golden/regenerate.py
 
 clean:
 	rm -rf $(VENV) out build *.egg-info .pytest_cache .hypothesis

@@ -30,6 +30,8 @@ examples:
   auvbridge pilot seed-path1-t200 --gcs udpout:127.0.0.1:14550
                                                the autopilot alone (a ground station on 14550)
   auvbridge sim seed-path1-t200 --realtime     the plant alone, paced to the wall clock
+  auvbridge replay out/run-seed-path1/record --golden golden.npz
+                                               replay a flight record, compare with golden outputs
   auvbridge list                               the vehicles and scenarios shipped in configs/
   auvbridge show-vehicle bluerov2-heavy        a vehicle's validated parameters
 
@@ -167,7 +169,8 @@ def _cmd_pilot(args: argparse.Namespace) -> int:
     hil = args.hil or (links.hil if links is not None and links.hil else DEFAULT_PILOT_HIL)
     gcs = args.gcs or (links.gcs if links is not None and links.gcs else DEFAULT_PILOT_GCS)
     args.hil, args.gcs = hil, gcs
-    pilot = Pilot(scenario, law, hil=hil, gcs=gcs, params_path=args.params, hil_tlog=args.hil_tlog, gcs_tlog=args.gcs_tlog, links=links)
+    pilot = Pilot(scenario, law, hil=hil, gcs=gcs, params_path=args.params, hil_tlog=args.hil_tlog, gcs_tlog=args.gcs_tlog, links=links,
+                  record_dir=args.record_dir)
     install_signal_handlers(pilot)
     print(f"pilot: {scenario.name}, law {law}; HIL {args.hil}, GCS {args.gcs}", flush=True)
     try:
@@ -210,6 +213,41 @@ def _cmd_run(args: argparse.Namespace) -> int:
     print(f"simulated {scenario.duration_s:g} s in {run.result.wall_s:.2f} s wall ({scenario.duration_s / run.result.wall_s:.1f}x real time)")
     print(f"report: {files['metrics_md']}")
     print(f"logs: {run.files['hil_tlog']} (HIL link), {run.files['gcs_tlog']} (GCS link)")
+    return 0
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from drivers.replay import compare, load_outputs, load_tolerances, movement_summary, replay, save_outputs
+
+    result = replay(args.record)
+    cut = [link for link, was in result.truncated.items() if was]
+    print(
+        f"replay: {sum(result.inputs.values())} inputs ({', '.join(f'{k} {v}' for k, v in result.inputs.items())}), "
+        f"{len(result.outputs['t'])} cycles, {result.recorded_s:.2f} recorded s in {result.wall_s:.2f} s wall "
+        f"({result.speed:.0f} recorded s per wall s)"
+    )
+    bad = {k: v for k, v in result.parser.items() if v["bad"] or v["truncated"]}
+    if bad:
+        print(f"replay: corrupt packets counted: {bad}")
+    if cut:
+        print(f"replay: the record is cut short in {', '.join(cut)}; replayed up to the cut")
+    if args.out:
+        save_outputs(args.out, result.outputs)
+        print(f"replay: outputs written to {args.out}")
+    if args.golden:
+        golden_path = Path(args.golden)
+        if args.update_golden:
+            if golden_path.exists():
+                for line in movement_summary(result.outputs, load_outputs(golden_path)):
+                    print(f"  {line}")
+            save_outputs(golden_path, result.outputs)
+            print(f"replay: golden outputs re-blessed: {golden_path}")
+            return 0
+        divergence = compare(result.outputs, load_outputs(golden_path), load_tolerances(args.tolerances))
+        if divergence is not None:
+            print(f"replay: MISMATCH against {golden_path}: {divergence}")
+            return 1
+        print(f"replay: outputs match {golden_path}")
     return 0
 
 
@@ -359,7 +397,8 @@ def build_parser() -> argparse.ArgumentParser:
     pilot.add_argument("--hil", help=f"HIL link endpoint (default: the links file's, else {DEFAULT_PILOT_HIL})")
     pilot.add_argument("--gcs", help=f"GCS link endpoint (default: the links file's, else {DEFAULT_PILOT_GCS}, where QGroundControl listens)")
     pilot.add_argument("--params", metavar="FILE", help="parameter file (.parm), loaded at start and written on every change")
-    pilot.add_argument("--record", metavar="NPZ", help="write the autopilot's record here at exit")
+    pilot.add_argument("--record", metavar="NPZ", help="write the autopilot's per-cycle outputs here at exit")
+    pilot.add_argument("--record-dir", metavar="DIR", help="flight recorder: every input and output, per link (tlogs, candump .log), for auvbridge replay")
     pilot.add_argument("--hil-tlog", metavar="FILE")
     pilot.add_argument("--gcs-tlog", metavar="FILE")
     pilot.add_argument("--duration", type=float, help="stop after this many wall seconds")
@@ -377,6 +416,19 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--out", metavar="DIR", help="output folder (default: a new folder under out/)")
     run.add_argument("--links", metavar="LINKS", help="links config for both processes, e.g. sitl-can: thrusters on DroneCAN (udp_multicast)")
     run.set_defaults(func=_cmd_run)
+
+    rep = sub.add_parser(
+        "replay",
+        help="feed a flight record back through the pilot; compare with golden outputs",
+        description="Replay a pilot's flight record (a --record-dir folder, or a file in one) through the same "
+        "pipeline, without sockets or sleeping, and write or compare its per-cycle outputs.",
+    )
+    rep.add_argument("record", help="the record folder (record.toml, record-*.tlog, record-can.log) or a file in it")
+    rep.add_argument("--out", metavar="NPZ", help="write the outputs here")
+    rep.add_argument("--golden", metavar="NPZ", help="compare with these outputs; exit 1 at the first divergence")
+    rep.add_argument("--tolerances", metavar="TOML", help="[tolerances] FIELD = absolute tolerance (default 0 for every field)")
+    rep.add_argument("--update-golden", action="store_true", help="re-bless: write the outputs as the golden file and say what moved")
+    rep.set_defaults(func=_cmd_replay)
 
     lst = sub.add_parser("list", help="list the vehicles and scenarios in configs/")
     lst.set_defaults(func=_cmd_list)

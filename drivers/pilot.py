@@ -89,12 +89,18 @@ class Pilot:
         params_path: str | Path | None = None,
         hil_tlog: str | Path | None = None,
         gcs_tlog: str | Path | None = None,
-        clock=time.monotonic,
+        clock=time.time,
         log=print,
         links=None,
+        record_dir: str | Path | None = None,
+        hil_link=None,
+        gcs_link=None,
+        can_link=None,
+        params_text: str | None = None,
     ):
         self.scenario = scenario
         self.clock = clock
+        self._last_us = 0
         self.log = log
         self.autopilot: Autopilot = build_autopilot(scenario, law, mode=Mode.MANUAL, armed=False)
         self.origin = Origin(*scenario.origin)
@@ -115,14 +121,16 @@ class Pilot:
         self._t_control = 0.0
         hil_log = TlogWriter(hil_tlog, lambda: self._t_control) if hil_tlog else None
         # the plant is system 1 (it simulates this vehicle); nobody else may take the HIL link
-        self.hil = UdpLink(hil, system_id=VEHICLE_SYSTEM_ID, component_id=dialect.MAV_COMP_ID_AUTOPILOT1, tlog=hil_log, peer_system=SIM_SYSTEM_ID)
+        self.hil = hil_link or UdpLink(hil, system_id=VEHICLE_SYSTEM_ID, component_id=dialect.MAV_COMP_ID_AUTOPILOT1, tlog=hil_log, peer_system=SIM_SYSTEM_ID)
         self.params_path = Path(params_path) if params_path else None
         self._startup_problems: list[str] = []
-        if self.params_path is not None and self.params_path.exists():
-            self._startup_problems = self.autopilot.params.load_text(self.params_path.read_text(), source=str(self.params_path))
+        if params_text is None and self.params_path is not None and self.params_path.exists():
+            params_text = self.params_path.read_text()
+        if params_text:
+            self._startup_problems = self.autopilot.params.load_text(params_text, source=str(self.params_path or "params"))
         self.server = GroundStationServer(self.autopilot, self.origin, system_id=VEHICLE_SYSTEM_ID, store_params=self._store_params)
-        self.gcs = None
-        if gcs:
+        self.gcs = gcs_link
+        if gcs and gcs_link is None:
             gcs_log = TlogWriter(gcs_tlog, time.time) if gcs_tlog else None
             self.gcs = UdpLink(gcs, system_id=VEHICLE_SYSTEM_ID, component_id=dialect.MAV_COMP_ID_AUTOPILOT1, tlog=gcs_log)
         self.record = _Record(self.autopilot.actuation.layout.n)
@@ -132,7 +140,8 @@ class Pilot:
         if links is not None and links.uses_can:
             from drivers.can.thrusters import PilotEscLink
 
-            self.esc = PilotEscLink(links, self.autopilot.actuation.layout.n, scenario.step_s, clock=clock)
+            self.esc = PilotEscLink(links, self.autopilot.actuation.layout.n, scenario.step_s, clock=clock, link=can_link)
+            self.esc.sent_hook = self._sent_can
             if self.can_thrusters:
                 self.autopilot.arming_checks.append(self.esc.arming_check)
                 self.server.esc_telemetry = lambda: self.esc.telemetry
@@ -148,6 +157,15 @@ class Pilot:
         self._pending: list = []
         self.spin_s = 0.002
         self._spin_until = 0.0
+        self.recorder = None
+        if record_dir is not None:
+            from drivers.recorder import Recorder
+
+            self.recorder = Recorder(record_dir, clock=clock)
+            self.recorder.write_meta(
+                {"scenario": scenario.source, "law": law, "links": links.source if links is not None and links.source else "",
+                 "params": self.autopilot.params.to_text(), "started_unix_s": clock()}
+            )
         self.resent = 0
 
     # ----------------------------------------------------------------------------------
@@ -159,6 +177,25 @@ class Pilot:
         tmp.write_text(text)
         os.replace(tmp, self.params_path)  # atomic: a crash leaves the old file or the new one
 
+    def stamp(self) -> float:
+        """The time a message is handled at: the clock in whole µs, strictly increasing (the
+        recorder writes the same times, so a replay hands them back)."""
+        if self.recorder is not None:
+            return self.recorder.stamp()
+        us = max(int(self.clock() * 1e6), self._last_us + 1)
+        self._last_us = us
+        return us / 1e6
+
+    def _send_hil(self, msg):
+        packet = self.hil.send(msg)
+        if packet is not None and self.recorder is not None:
+            self.recorder.mavlink("hil", packet, self.stamp())
+        return packet
+
+    def _sent_can(self, frames) -> None:
+        if self.recorder is not None:
+            self.recorder.can(frames, self.stamp())
+
     def stop(self, *_args) -> None:
         self._stop = True
 
@@ -166,52 +203,79 @@ class Pilot:
         if self.gcs is None:
             return
         for msg in messages:
-            self.gcs.send(msg)
+            packet = self.gcs.send(msg)
+            if packet is not None and self.recorder is not None:
+                self.recorder.mavlink("gcs", packet, self.stamp())
 
-    def _on_hil(self, now: float) -> bool:
+    def _inbound(self, link: str, msg) -> float:
+        now = self.stamp()
+        if self.recorder is not None:
+            self.recorder.mavlink(link, bytes(msg.get_msgbuf()), now)
+        return now
+
+    def _on_can(self) -> None:
+        for frame in self.esc.link.recv(0.0):
+            now = self.stamp()
+            if self.recorder is not None:
+                self.recorder.can([frame], now)
+            self.on_can_frame(frame, now)
+
+    def on_can_frame(self, frame, now: float) -> None:
+        """One CAN frame, received at ``now``."""
+        got = self.esc.handle_frame(frame, now)
+        if got is not None:
+            self._can_sensor_msgs.append(got)
+
+    def _on_hil(self) -> bool:
         """Handle what the HIL link has; whether a frame was answered."""
+        if self.esc is not None:
+            self._on_can()  # what came on the bus before this frame belongs to it
         answered = False
         for msg in self.hil.recv(0.0):
-            if msg.get_type() == "HIL_SENSOR" and msg.time_usec == self.decoder.last_tick_usec and self._last_actuator is not None:
-                self.hil.send_bytes(self._last_actuator)  # the plant re-sent a frame: our answer was lost
-                self.resent += 1
-                continue
-            samples, tick = self.decoder.decode(msg)
-            self._pending.extend(samples)
-            if tick is None:
-                continue
-            if self.esc is not None and self.can_names:  # CAN sensors: dated by this tick, their arrival
-                from drivers.can.dronecan_codec import samples_from
-
-                self._can_sensor_msgs.extend(self.esc.poll(now))
-                for got in self._can_sensor_msgs:
-                    self._pending.extend(samples_from(got, tick, delays_s=self.delays, names=self.can_names))
-                self._can_sensor_msgs.clear()
-            # the frame's samples arrived with it: at its time
-            self.autopilot.push(self._pending, tick)
-            self._pending.clear()
-            started = time.perf_counter()
-            self._t_control = tick
-            out = self.autopilot.cycle(tick, link_t=now)
-            if self.can_thrusters:  # thrusters on CAN: the HIL message then only closes the step
-                self.esc.command(self.cycles, out.commands.raw_command)
-            self._last_actuator = self.hil.send(hil_actuator_controls(tick, out.commands.normalised, armed=out.armed, lockstep=True))
-            self.cycle_s.append(time.perf_counter() - started)
-            self.cycles += 1
-            answered = True
-            self.record.add(out)
-            replies = self.server.on_cycle(out)
-            if self.autopilot.mission and self.autopilot.mission_current != self._mission_index:
-                self._mission_index = self.autopilot.mission_current
-                try:
-                    self.server.missions.set_current(self.autopilot.mission[self._mission_index].seq)
-                    replies.append(self.server.missions.mission_current())
-                except ValueError:
-                    pass
-            for event in out.events:
-                self.log(f"[{event.t:9.3f}] {event.severity.name}: {event.text}")
-            self._send_gcs(replies)
+            answered |= self.on_hil_message(msg, self._inbound("hil", msg))
         return answered
+
+    def on_hil_message(self, msg, now: float) -> bool:
+        """One message from the plant, received at ``now``; whether it closed a frame."""
+        if msg.get_type() == "HIL_SENSOR" and msg.time_usec == self.decoder.last_tick_usec and self._last_actuator is not None:
+            self.hil.send_bytes(self._last_actuator)  # the plant re-sent a frame: our answer was lost
+            self.resent += 1
+            return False
+        samples, tick = self.decoder.decode(msg)
+        self._pending.extend(samples)
+        if tick is None:
+            return False
+        if self._can_sensor_msgs:  # CAN sensors: dated by their arrival, this tick
+            from drivers.can.dronecan_codec import samples_from
+
+            for got in self._can_sensor_msgs:
+                self._pending.extend(samples_from(got, tick, delays_s=self.delays, names=self.can_names))
+            self._can_sensor_msgs.clear()
+        # the frame's samples arrived with it: at its time
+        self.autopilot.push(self._pending, tick)
+        self._pending.clear()
+        started = time.perf_counter()
+        self._t_control = tick
+        self.server.check_timeouts(now)
+        out = self.autopilot.cycle(tick, link_t=now)
+        if self.can_thrusters:  # thrusters on CAN: the HIL message then only closes the step
+            self.esc.command(self.cycles, out.commands.raw_command)
+        self._last_actuator = self._send_hil(hil_actuator_controls(tick, out.commands.normalised, armed=out.armed, lockstep=True))
+        self.cycle_s.append(time.perf_counter() - started)
+        self.cycles += 1
+        self.record.add(out)
+        replies = self.server.on_cycle(out)
+        if self.autopilot.mission and self.autopilot.mission_current != self._mission_index:
+            self._mission_index = self.autopilot.mission_current
+            try:
+                self.server.missions.set_current(self.autopilot.mission[self._mission_index].seq)
+                replies.append(self.server.missions.mission_current())
+            except ValueError:
+                pass
+        for event in out.events:
+            self.log(f"[{event.t:9.3f}] {event.severity.name}: {event.text}")
+        self._send_gcs(replies)
+        return True
 
     def _watch_escs(self, now: float) -> None:
         """Tell the operator when an ESC falls silent or comes back."""
@@ -231,16 +295,38 @@ class Pilot:
             self.log(f"ESCs: {msg.text}")
         self._send_gcs(messages)
 
-    def _on_gcs(self, now: float) -> None:
+    def _on_gcs(self) -> None:
         for msg in self.gcs.recv(0.0):
-            self._send_gcs(self.server.handle(msg, now))
-        # any command may have produced events (arming, modes): tell the operator now
+            self.on_gcs_message(msg, self._inbound("gcs", msg))
+
+    def on_gcs_message(self, msg, now: float) -> None:
+        """One message from a ground station, received at ``now``."""
+        self._send_gcs(self.server.handle(msg, now))
+        # a command may have produced events (arming, modes): tell the operator now
         pending = self.autopilot._pending
         if pending:
             self._send_gcs([statustext(int(e.severity), e.text) for e in pending])
             for e in pending:
                 self.log(f"[{e.t:9.3f}] {e.severity.name}: {e.text}")
             pending.clear()
+
+    def housekeeping(self, now: float) -> None:
+        """What the pilot does on its own between messages: telemetry, the ESC watch, the
+        pre-start heartbeat to the plant. It sends, and changes nothing a cycle reads."""
+        if self.esc is not None:
+            self.esc.housekeeping(now)
+            if self.can_thrusters and now - self._esc_check_at >= 0.5:
+                self._esc_check_at = now
+                self._watch_escs(now)
+            if self.can_thrusters and self.cycles == 0 and self.hil.peer is not None and now - self._hil_beat_at >= 0.5:
+                # before the first frame, tell the plant whether we are armed (it waits for it)
+                self._hil_beat_at = now
+                self._send_hil(self.server.heartbeat())
+        if self.gcs is not None:
+            if self.cycles and self.cycles % 100 == 0:
+                self.server.load_permille = int(1000 * np.median(self.cycle_s[-100:]) / self.scenario.step_s)
+                self.server.link_errors = self.gcs.parser.counters.bad + self.hil.parser.counters.bad
+            self._send_gcs(self.server.poll(now))
 
     def serve(self, *, duration_s: float | None = None) -> None:
         """Run until :meth:`stop` (SIGINT, SIGTERM) or ``duration_s`` of wall time."""
@@ -254,23 +340,12 @@ class Pilot:
             if ends is not None and now >= ends:
                 break
             if self.esc is not None:
-                self._can_sensor_msgs.extend(self.esc.poll(now))
-                if self.can_thrusters and now - self._esc_check_at >= 0.5:
-                    self._esc_check_at = now
-                    self._watch_escs(now)
-                if self.can_thrusters and self.cycles == 0 and self.hil.peer is not None and now - self._hil_beat_at >= 0.5:
-                    # before the first frame, tell the plant whether we are armed (it waits for it)
-                    self._hil_beat_at = now
-                    self.hil.send(self.server.heartbeat())
-            if self.gcs is not None:
-                if self.cycles and self.cycles % 100 == 0:
-                    self.server.load_permille = int(1000 * np.median(self.cycle_s[-100:]) / self.scenario.step_s)
-                    self.server.link_errors = self.gcs.parser.counters.bad + self.hil.parser.counters.bad
-                self._send_gcs(self.server.poll(now))
+                self._on_can()
+            self.housekeeping(now)
             if self._spin_until > time.perf_counter():
                 # lockstep: the next frame comes within a fraction of a millisecond; polling
                 # for it is cheaper than waking up from select
-                if self._on_hil(now):
+                if self._on_hil():
                     self._spin_until = time.perf_counter() + self.spin_s
                 ready, _, _ = select.select(sockets[1:], [], [], 0.0) if len(sockets) > 1 else ([], [], [])
             else:
@@ -278,11 +353,10 @@ class Pilot:
                     ready, _, _ = select.select(sockets, [], [], 0.02)
                 except InterruptedError:
                     continue
-            now = self.clock()
-            if self.hil.sock in ready and self._on_hil(now):
+            if self.hil.sock in ready and self._on_hil():
                 self._spin_until = time.perf_counter() + self.spin_s
             if self.gcs is not None and self.gcs.sock in ready:
-                self._on_gcs(now)
+                self._on_gcs()
 
     def save(self, path: str | Path) -> None:
         events = self.autopilot.events
@@ -308,6 +382,8 @@ class Pilot:
         return out
 
     def close(self) -> None:
+        if self.recorder is not None:
+            self.recorder.close()
         self.hil.close()
         if self.esc is not None:
             self.esc.close()

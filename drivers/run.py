@@ -143,15 +143,20 @@ def run_two_process(
         "pilot_record": out_dir / "pilot.npz",
         "truth": out_dir / "truth.npz",
         "params": out_dir / "params.parm",
+        "record": out_dir / "record",
     }
     for path in files.values():
-        path.unlink(missing_ok=True)
+        if path.is_dir():
+            for child in path.iterdir():
+                child.unlink()
+        else:
+            path.unlink(missing_ok=True)
     gcs = ScriptedGcs()
     hil_port = free_udp_port()
     pilot_cmd = _cli() + [
         "pilot", scenario_arg, "--law", law, "--hil", f"udpin:127.0.0.1:{hil_port}", "--gcs", f"udpout:127.0.0.1:{gcs.port}",
         "--record", str(files["pilot_record"]), "--hil-tlog", str(files["hil_tlog"]), "--gcs-tlog", str(files["gcs_tlog"]),
-        "--params", str(files["params"]),
+        "--params", str(files["params"]), "--record-dir", str(files["record"]),
     ]
     sim_cmd = _cli() + ["sim", scenario_arg, "--hil", f"udpout:127.0.0.1:{hil_port}", "--truth", str(files["truth"])]
     can_thrusters = False

@@ -63,38 +63,46 @@ class PilotEscLink:
         self._status_at = -1e9
         self.commands_sent = 0
         self.unknown_nodes = 0
+        self.sent_hook = None  # called with the frames of every send (the recorder)
+
+    def _send(self, frames) -> None:
+        self.link.send(frames)
+        if self.sent_hook is not None:
+            self.sent_hook(frames)
 
     def command(self, cycle: int, raw: np.ndarray) -> bool:
         """Send the RawCommand if this control period is one it goes out in."""
         if cycle % self.every:
             return False
-        self.link.send(self.node.encode(raw_command(raw)))
+        self._send(self.node.encode(raw_command(raw)))
         self.commands_sent += 1
         return True
 
-    def poll(self, now: float) -> list:
-        """Read the bus: ESC telemetry and liveness; the CAN sensor messages that came (to be
-        dated and turned into samples by the caller at its next control period)."""
-        sensors = []
+    def housekeeping(self, now: float) -> None:
+        """Our NodeStatus, once a second."""
         if now - self._status_at >= 1.0:
-            self.link.send(self.node.encode(node_status(now - self.started)))
+            self._send(self.node.encode(node_status(now - self.started)))
             self._status_at = now
-        for frame in self.link.recv(0.0):
-            got = self.node.decode(frame)
-            if got is None:
-                continue
-            if got.type_name in (ESC_STATUS, NODE_STATUS):
-                if got.source_node_id not in self.esc_ids:
-                    if got.type_name == ESC_STATUS:
-                        self.unknown_nodes += 1  # an ESC we do not drive
-                    continue
-                self.heard[got.source_node_id] = now
+
+    def handle_frame(self, frame, now: float):
+        """One frame from the bus: ESC telemetry and liveness are kept; a completed CAN sensor
+        message is returned (the caller dates it by its next control period)."""
+        got = self.node.decode(frame)
+        if got is None:
+            return None
+        if got.type_name in (ESC_STATUS, NODE_STATUS):
+            if got.source_node_id not in self.esc_ids:
                 if got.type_name == ESC_STATUS:
-                    tel = esc_telemetry(got, now)
-                    self.telemetry[tel.index] = tel
-            elif got.type_name in (STATIC_PRESSURE, AHRS_SOLUTION):
-                sensors.append(got)
-        return sensors
+                    self.unknown_nodes += 1  # an ESC we do not drive
+                return None
+            self.heard[got.source_node_id] = now
+            if got.type_name == ESC_STATUS:
+                tel = esc_telemetry(got, now)
+                self.telemetry[tel.index] = tel
+            return None
+        if got.type_name in (STATIC_PRESSURE, AHRS_SOLUTION):
+            return got
+        return None
 
     def silent(self, now: float) -> list[int]:
         limit = self.links.esc_silent_s

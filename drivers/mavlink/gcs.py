@@ -316,9 +316,6 @@ class GroundStationServer:
 
     def poll(self, now_s: float) -> list:
         """What is due on the link now: streamed telemetry and mission-protocol retries."""
-        if self._manual_at is not None and now_s - self._manual_at > self._manual_timeout:
-            self.autopilot.set_manual(ManualInput())  # sticks lost: centred, as ArduSub's pilot-input failsafe
-            self._manual_at = None
         out = self.missions.poll(now_s)
         if self.esc_telemetry is not None and now_s - self._esc_at >= 0.2:
             self._esc_at = now_s
@@ -333,6 +330,13 @@ class GroundStationServer:
                     out.append(msg)
                 self._next_due[msg_id] = max(due + 1.0 / rate, now_s)
         return out
+
+    def check_timeouts(self, now_s: float) -> None:
+        """Before each control period: sticks unheard for ``manual_timeout_s`` are centred (as
+        ArduSub's pilot-input failsafe does)."""
+        if self._manual_at is not None and now_s - self._manual_at > self._manual_timeout:
+            self.autopilot.set_manual(ManualInput())
+            self._manual_at = None
 
     def on_cycle(self, out: CycleOutput) -> list:
         """Messages a control period produced: its events and the waypoints it reached."""

@@ -95,7 +95,7 @@ def test_manual_control_maps_ardusub_sticks(server):
     ap = server.autopilot
     server.handle(wire(dialect.MAVLink_manual_control_message(1, 1000, -500, 1000, 250, 0)), 0.0)
     assert (ap.manual.surge, ap.manual.sway, ap.manual.heave, ap.manual.yaw) == (1.0, -0.5, -1.0, 0.25)  # z 1000: full up
-    server.poll(2.0)  # no stick for over a second: centred
+    server.check_timeouts(2.0)  # no stick for over a second: centred (checked before each cycle)
     assert (ap.manual.surge, ap.manual.heave) == (0.0, 0.0)
 
 

@@ -1,0 +1,329 @@
+"""``auvbridge replay``: a flight record fed back through the pilot, as fast as the CPU allows.
+
+The record (:mod:`drivers.recorder`) holds every message and frame the pilot took, each at
+the time it handled it. Replay builds the same pilot (scenario, law, links and parameters
+from ``record.toml``) on links without sockets, merges the three files by time and hands
+each input to the pilot's own handlers at its recorded time: the HIL link's messages to
+``on_hil_message``, the ground station's to ``on_gcs_message``, CAN frames to
+``on_can_frame``; what the pilot sent is skipped as input. So mode changes, parameters and
+arming take effect when they did live, and the per-cycle outputs (τ, thruster commands,
+mode, arming, the estimate) come out identical, bit for bit: a deterministic function of
+the record.
+
+A record cut short (a ``kill -9``, a disk full) replays to the cut; which files were cut is
+reported. Corrupt packets are counted, never fatal.
+
+:func:`compare` checks outputs against a golden file, field by field within tolerances
+(zero by default), and names the first divergence: time, field, index, expected, got.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import can
+import numpy as np
+
+from autopilot.errors import AuvbridgeError
+from drivers.can.bus import CanCounters, CanFrame
+from drivers.mavlink.link import LinkCounters
+from drivers.mavlink.parser import DatagramParser
+from drivers.mavlink.protocol import dialect
+from drivers.mavlink.tlog import TlogReader
+from drivers.recorder import FILES
+
+#: the per-cycle outputs compared (the pilot's record, less the full covariance)
+OUTPUT_FIELDS = ("t", "eta", "nu", "eta_d", "eta_dot_d", "tau", "tau_commanded", "forces", "pwm", "saturated", "health", "mode", "armed", "horizon_t", "horizon_x", "P_diag")
+
+
+class ReplayError(AuvbridgeError, ValueError):
+    """A record that cannot be replayed (no record.toml, an unknown scenario)."""
+
+
+class OfflineLink:
+    """A MAVLink link without a socket: what is sent is packed (sequence numbers as live)
+    and kept; nothing is received."""
+
+    def __init__(self, *, system_id: int = 1, component_id: int = dialect.MAV_COMP_ID_AUTOPILOT1):
+        self.parser = DatagramParser()
+        self.mav = self.parser.mav
+        self.mav.srcSystem, self.mav.srcComponent = system_id, component_id
+        self.counters = LinkCounters()
+        self.peer = ("replay", 0)
+        self.sock = None
+        self.sent: list[bytes] = []
+
+    def send(self, msg) -> bytes:
+        packet = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        return self.send_bytes(packet)
+
+    def send_bytes(self, packet: bytes) -> bytes:
+        self.sent.append(bytes(packet))
+        self.counters.sent += 1
+        return packet
+
+    def recv(self, *_args, **_kwargs) -> list:
+        return []
+
+    def close(self) -> None:
+        pass
+
+
+class OfflineCanLink:
+    def __init__(self) -> None:
+        self.counters = CanCounters()
+        self.sent: list[CanFrame] = []
+
+    def send(self, frames) -> int:
+        self.sent.extend(frames)
+        self.counters.sent += len(frames)
+        return len(frames)
+
+    def recv(self, *_args, **_kwargs) -> list:
+        return []
+
+    def close(self) -> None:
+        pass
+
+
+@dataclass
+class Record:
+    """A record's inputs and outputs in the order the pilot handled them."""
+
+    folder: Path
+    meta: dict
+    items: list  # (t_s, link, payload: bytes | CanFrame)
+    truncated: dict[str, bool] = field(default_factory=dict)
+
+    @property
+    def duration_s(self) -> float:
+        return self.items[-1][0] - self.items[0][0] if self.items else 0.0
+
+
+def read_record(path: str | Path) -> Record:
+    """A record folder (or any file in one)."""
+    folder = Path(path)
+    if folder.is_file():
+        folder = folder.parent
+    meta_path = folder / FILES["meta"]
+    if not meta_path.is_file():
+        raise ReplayError(f"{folder}: no {FILES['meta']} (not a flight record of auvbridge pilot)")
+    try:
+        meta = tomllib.loads(meta_path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ReplayError(f"{meta_path}: {exc}") from exc
+    items = []
+    truncated = {}
+    for link in ("hil", "gcs"):
+        p = folder / FILES[link]
+        if p.is_file():
+            reader = TlogReader(p)
+            items.extend((stamp / 1e6, link, packet) for stamp, packet in reader)
+            truncated[link] = reader.truncated_tail
+    p = folder / FILES["can"]
+    if p.is_file():
+        truncated["can"] = False
+        reader = can.CanutilsLogReader(str(p))
+        try:
+            for msg in reader:
+                items.append((round(msg.timestamp * 1e6) / 1e6, "can", CanFrame(msg.arbitration_id, bytes(msg.data), msg.timestamp)))
+        except (ValueError, IndexError, TypeError):  # a line cut in the middle
+            truncated["can"] = True
+        finally:
+            reader.stop()
+    items.sort(key=lambda item: item[0])  # stable: the recorder's times are unique
+    return Record(folder, meta, items, truncated)
+
+
+@dataclass
+class ReplayResult:
+    outputs: dict[str, np.ndarray]
+    inputs: dict[str, int]
+    skipped_outputs: int
+    parser: dict[str, dict[str, int]]
+    truncated: dict[str, bool]
+    recorded_s: float
+    wall_s: float
+    events: list[str]
+    sent: dict[str, int]
+
+    @property
+    def speed(self) -> float:
+        """Recorded seconds per wall second."""
+        return self.recorded_s / self.wall_s if self.wall_s > 0 else math.inf
+
+
+def _config_path(value: str, folder: Path) -> str:
+    """A config named in record.toml: a path relative to the record's folder when one is
+    there, else as given (an absolute path, or a name in configs/)."""
+    candidate = folder / value
+    return str(candidate) if value and not Path(value).is_absolute() and candidate.is_file() else value
+
+
+def replay(path: str | Path, *, params_override: dict[str, float] | None = None) -> ReplayResult:
+    """Feed the record at ``path`` through the pilot it came from; ``params_override`` sets
+    parameters on top of the recorded start-up ones (to see what a change would move)."""
+    from drivers.can.links import load_links
+    from drivers.pilot import Pilot
+    from sitl.scenario import load_scenario
+
+    record = read_record(path)
+    meta = record.meta
+    try:
+        scenario = load_scenario(_config_path(meta["scenario"], record.folder))
+        links = load_links(_config_path(meta["links"], record.folder)) if meta.get("links") else None
+    except KeyError as exc:
+        raise ReplayError(f"{record.folder}: record.toml lacks {exc}") from exc
+    now = [record.items[0][0] if record.items else 0.0]
+    hil, gcs = OfflineLink(), OfflineLink()
+    can_link = OfflineCanLink() if links is not None and links.uses_can else None
+    events: list[str] = []
+    pilot = Pilot(
+        scenario, meta["law"], hil=None, gcs=None, hil_link=hil, gcs_link=gcs, can_link=can_link,
+        params_text=meta.get("params", ""), clock=lambda: now[0], links=links, log=events.append,
+    )
+    for name, value in (params_override or {}).items():
+        pilot.autopilot.params.set(name, value)
+    our_node = links.can.node_id if links is not None and links.can is not None else None
+    parsers = {"hil": DatagramParser(), "gcs": DatagramParser()}
+    inputs = {"hil": 0, "gcs": 0, "can": 0}
+    skipped = 0
+    started = time.perf_counter()
+    for t, link, payload in record.items:
+        now[0] = t
+        if link == "can":
+            if payload.can_id & 0x7F == our_node:
+                skipped += 1
+                continue
+            inputs["can"] += 1
+            pilot.on_can_frame(payload, t)
+            continue
+        for msg in parsers[link].parse(payload):
+            if msg.get_srcSystem() == 1 and msg.get_srcComponent() == dialect.MAV_COMP_ID_AUTOPILOT1:
+                skipped += 1  # what the pilot sent
+                continue
+            inputs[link] += 1
+            if link == "hil":
+                pilot.on_hil_message(msg, t)
+            else:
+                pilot.on_gcs_message(msg, t)
+    wall = time.perf_counter() - started
+    return ReplayResult(
+        outputs=outputs_of(pilot),
+        inputs=inputs,
+        skipped_outputs=skipped,
+        parser={k: p.counters.as_dict() for k, p in parsers.items()},
+        truncated=record.truncated,
+        recorded_s=record.duration_s,
+        wall_s=wall,
+        events=events,
+        sent={"hil": len(hil.sent), "gcs": len(gcs.sent), "can": len(can_link.sent) if can_link is not None else 0},
+    )
+
+
+def outputs_of_record(path: str | Path) -> dict[str, np.ndarray]:
+    """The outputs in a live pilot's ``--record`` file."""
+    with np.load(path) as data:
+        out = {k: data[k] for k in OUTPUT_FIELDS if k in data.files}
+        out["P_diag"] = np.diagonal(data["P"], axis1=1, axis2=2).copy() if data["P"].size else np.zeros((0, 12))
+    return out
+
+
+def outputs_of(pilot) -> dict[str, np.ndarray]:
+    rows = pilot.record.rows
+    out = {k: np.array(rows[k]) for k in OUTPUT_FIELDS if k in rows}
+    P = np.array(rows["P"])
+    out["P_diag"] = np.diagonal(P, axis1=1, axis2=2).copy() if P.size else np.zeros((0, 12))
+    return out
+
+
+# --------------------------------------------------------------------------------------
+# golden comparison
+
+
+@dataclass(frozen=True)
+class Divergence:
+    t: float
+    field: str
+    index: tuple
+    expected: float
+    got: float
+
+    def __str__(self) -> str:
+        where = f"[{', '.join(map(str, self.index))}]" if self.index else ""
+        return f"first divergence at t = {self.t:.6f} s: {self.field}{where}: expected {self.expected!r}, got {self.got!r}"
+
+
+def load_tolerances(path: str | Path | None) -> dict[str, float]:
+    """``[tolerances] FIELD = absolute tolerance`` (every field 0 unless given)."""
+    if path is None:
+        return {}
+    from autopilot.config import Table
+
+    raw = tomllib.loads(Path(path).read_text())
+    table = Table(raw, source=str(path)).table("tolerances")
+    out = {}
+    for name in list(table.raw):
+        if name not in OUTPUT_FIELDS:
+            raise ReplayError(f"{path}: tolerances.{name}: not an output field ({', '.join(OUTPUT_FIELDS)})")
+        out[name] = table.number(name, min=0.0)
+    table.reject_unknown()
+    return out
+
+
+def compare(outputs: dict[str, np.ndarray], golden: dict[str, np.ndarray], tolerances: dict[str, float] | None = None) -> Divergence | None:
+    """The first cycle and field where ``outputs`` leave ``golden`` by more than the field's
+    tolerance (NaN equals NaN); None when they agree."""
+    tolerances = tolerances or {}
+    n_out, n_gold = len(outputs["t"]), len(golden["t"])
+    n = min(n_out, n_gold)
+    first: Divergence | None = None
+    for name in OUTPUT_FIELDS:
+        if name not in golden:
+            continue
+        a = np.asarray(outputs[name][:n], dtype=np.float64).reshape(n, -1)
+        b = np.asarray(golden[name][:n], dtype=np.float64).reshape(n, -1)
+        bad = ~((np.abs(a - b) <= tolerances.get(name, 0.0)) | (np.isnan(a) & np.isnan(b)))
+        if bad.any():
+            k, j = np.argwhere(bad)[0]
+            shape = np.asarray(golden[name]).shape[1:]
+            index = tuple(int(i) for i in np.unravel_index(j, shape)) if shape else ()
+            found = Divergence(float(golden["t"][k]), name, index, float(b[k, j]), float(a[k, j]))
+            if first is None or (found.t, OUTPUT_FIELDS.index(found.field)) < (first.t, OUTPUT_FIELDS.index(first.field)):
+                first = found
+    if first is None and n_out != n_gold:
+        t = float((golden if n_gold > n_out else outputs)["t"][n])
+        return Divergence(t, "t (length)", (), float(n_gold), float(n_out))
+    return first
+
+
+def movement_summary(outputs: dict[str, np.ndarray], golden: dict[str, np.ndarray]) -> list[str]:
+    """What re-blessing changes: per field, the largest change and how many cycles moved."""
+    lines = []
+    n = min(len(outputs["t"]), len(golden["t"]))
+    if len(outputs["t"]) != len(golden["t"]):
+        lines.append(f"cycles: {len(golden['t'])} -> {len(outputs['t'])}")
+    for name in OUTPUT_FIELDS:
+        if name not in golden or name not in outputs:
+            continue
+        a = np.asarray(outputs[name][:n], dtype=np.float64).reshape(n, -1)
+        b = np.asarray(golden[name][:n], dtype=np.float64).reshape(n, -1)
+        diff = np.where(np.isnan(a) & np.isnan(b), 0.0, np.abs(a - b))
+        moved = int(np.sum(np.any(diff > 0, axis=1)))
+        if moved:
+            lines.append(f"{name}: {moved} of {n} cycles moved, by at most {np.nanmax(diff):.3g}")
+    return lines or ["nothing moved"]
+
+
+def save_outputs(path: str | Path, outputs: dict[str, np.ndarray]) -> None:
+    np.savez_compressed(path, **outputs)
+
+
+def load_outputs(path: str | Path) -> dict[str, np.ndarray]:
+    with np.load(path) as data:
+        return {k: data[k] for k in data.files}
