@@ -174,6 +174,6 @@ def estimation() -> list[Measurement]:
     return rows
 
 
-from benchmarks import can, sitl_mavlink  # noqa: E402  (issue 5's and 6's stages)
+from benchmarks import can, replay, sitl_mavlink  # noqa: E402  (issues 5, 6 and 7)
 
-STAGES = [plant_step, law_evaluation, compare_wall, allocation, estimation, *sitl_mavlink.STAGES, *can.STAGES]
+STAGES = [plant_step, law_evaluation, compare_wall, allocation, estimation, *sitl_mavlink.STAGES, *can.STAGES, *replay.STAGES]

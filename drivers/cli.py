@@ -251,6 +251,23 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_ardusub_log(args: argparse.Namespace) -> int:
+    from drivers.ardusub_log import replay_ardusub_log, write_report
+
+    result = replay_ardusub_log(args.log)
+    files = write_report(result, args.out)
+    figures = result.figures()
+    print(f"ardusub-log: {result.log.records} packets, {int(figures['corrupt_packets'])} corrupt packets counted; {result.log.duration_s:.1f} s of log "
+          f"in {result.wall_s:.2f} s wall ({figures['speed_recorded_s_per_wall_s']:.0f} recorded s per wall s)")
+    print(f"  depth against ArduSub's: RMS {figures['depth_rms_m'] * 100:.2f} cm, max {figures['depth_max_m'] * 100:.2f} cm; "
+          f"heading: RMS {figures['heading_rms_deg']:.3f} deg, max {figures['heading_max_deg']:.3f} deg")
+    print(f"  thruster PWM against SERVO_OUTPUT_RAW: max |difference| {figures['pwm_max_diff_us']:.0f} us over {len(result.pwm_t)} samples")
+    for note in result.notes:
+        print(f"  {note}")
+    print(f"report: {files['report']}")
+    return 0
+
+
 def _with_laws(scenario, laws):
     from dataclasses import replace
 
@@ -429,6 +446,16 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--tolerances", metavar="TOML", help="[tolerances] FIELD = absolute tolerance (default 0 for every field)")
     rep.add_argument("--update-golden", action="store_true", help="re-bless: write the outputs as the golden file and say what moved")
     rep.set_defaults(func=_cmd_replay)
+
+    alog = sub.add_parser(
+        "ardusub-log",
+        help="replay a real ArduSub tlog's sensors through our estimator and its sticks through our MANUAL mode",
+        description="Read an ArduSub ground-station tlog (corrupt packets counted), estimate depth and heading from its "
+        "SCALED_PRESSURE2 and ATTITUDE, fly its MANUAL_CONTROL through our MANUAL mode, and compare with ArduSub's own.",
+    )
+    alog.add_argument("log", help="the .tlog")
+    alog.add_argument("--out", default="out/ardusub-log", help="report folder (default out/ardusub-log)")
+    alog.set_defaults(func=_cmd_ardusub_log)
 
     lst = sub.add_parser("list", help="list the vehicles and scenarios in configs/")
     lst.set_defaults(func=_cmd_list)

@@ -203,15 +203,16 @@ def replay(path: str | Path, *, params_override: dict[str, float] | None = None)
             inputs["can"] += 1
             pilot.on_can_frame(payload, t)
             continue
-        for msg in parsers[link].parse(payload):
+        msg = parsers[link].decode_packet(payload)  # each record is one whole packet
+        if msg is not None:
             if msg.get_srcSystem() == 1 and msg.get_srcComponent() == dialect.MAV_COMP_ID_AUTOPILOT1:
                 skipped += 1  # what the pilot sent
-                continue
-            inputs[link] += 1
-            if link == "hil":
-                pilot.on_hil_message(msg, t)
             else:
-                pilot.on_gcs_message(msg, t)
+                inputs[link] += 1
+                if link == "hil":
+                    pilot.on_hil_message(msg, t)
+                else:
+                    pilot.on_gcs_message(msg, t)
     wall = time.perf_counter() - started
     return ReplayResult(
         outputs=outputs_of(pilot),

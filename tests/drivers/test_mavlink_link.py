@@ -177,3 +177,24 @@ def test_a_tlog_cut_off_mid_record_reads_up_to_the_cut(tmp_path):
     path.write_bytes(whole + whole[:20])  # a half-written record after the last flush
     reader = TlogReader(path)
     assert len(list(reader)) == 5 and reader.truncated_tail
+
+
+def test_decode_packet_counts_as_parse_does():
+    """A tlog record's whole packet through pymavlink's decode: good, corrupt and unknown
+    packets come out as parse() would count them."""
+    from drivers.mavlink.parser import DatagramParser
+    from drivers.mavlink.protocol import dialect
+
+    mav = dialect.MAVLink(None, srcSystem=1, srcComponent=1)
+    good = dialect.MAVLink_heartbeat_message(12, 3, 81, 19, 5, 3).pack(mav)
+    flipped = bytearray(good)
+    flipped[8] ^= 0x10
+    unknown = bytearray(good)
+    unknown[7:10] = (60123).to_bytes(3, "little")
+    packets = [good, bytes(flipped), bytes(unknown), good[:5], b"\x00" * 12]
+    by_parse, by_decode = DatagramParser(), DatagramParser()
+    parsed = [m for p in packets for m in by_parse.parse(p)]
+    decoded = [m for m in (by_decode.decode_packet(p) for p in packets) if m is not None]
+    assert [m.get_type() for m in decoded] == [m.get_type() for m in parsed] == ["HEARTBEAT"]
+    assert by_decode.counters.packets == 1
+    assert by_decode.counters.bad + by_decode.counters.unknown == 4  # nothing passes, nothing raises
