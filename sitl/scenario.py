@@ -137,13 +137,16 @@ class Scenario:
     origin: tuple[float, float, float] = DEFAULT_ORIGIN  # NED origin: latitude, longitude (deg), altitude (m)
     mission: tuple[tuple[float, float, float], ...] = ()  # waypoints (NED, m) a ground station uploads
     mission_hold_s: float = 0.0
+    #: the vehicle the plant simulates when it is not the one the autopilot's model knows
+    #: (model error, in campaigns); None: the same vehicle
+    plant_vehicle: VehicleParams | None = None
 
     @property
     def steps(self) -> int:
         return int(round(self.duration_s / self.step_s))
 
     def plant_model(self) -> VehicleModel:
-        return VehicleModel(self.vehicle, self.fidelity)
+        return VehicleModel(self.plant_vehicle or self.vehicle, self.fidelity)
 
     def law(self, name: str) -> ControlLaw:
         model = VehicleModel(self.vehicle, self.control.model_fidelity)
