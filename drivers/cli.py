@@ -32,6 +32,7 @@ examples:
   auvbridge sim seed-path1-t200 --realtime     the plant alone, paced to the wall clock
   auvbridge replay out/run-seed-path1/record --golden golden.npz
                                                replay a flight record, compare with golden outputs
+  auvbridge campaign seed-path1-model-error    500 runs on a local Dask cluster, report in out/
   auvbridge list                               the vehicles and scenarios shipped in configs/
   auvbridge show-vehicle bluerov2-heavy        a vehicle's validated parameters
 
@@ -268,6 +269,28 @@ def _cmd_ardusub_log(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_campaign(args: argparse.Namespace) -> int:
+    from sitl.campaign import claim, load_campaign, run_campaign, summarise, write_report
+
+    spec = load_campaign(args.campaign)
+    out = Path(args.out) if args.out else Path("out") / f"campaign-{spec.name}"
+    out.mkdir(parents=True, exist_ok=True)
+    results = out / "results.csv"
+    runs = spec.runs()
+    print(f"campaign: {spec.name}: {len(runs)} runs of {spec.base.name} ({', '.join(spec.laws)}), "
+          f"{'on ' + args.scheduler if args.scheduler else 'on a local Dask cluster'}; results stream to {results}", flush=True)
+    bar = _Progress(delay_s=0.0)
+    result = run_campaign(spec, results, scheduler=args.scheduler, workers=args.workers, resume=args.resume,
+                          progress=lambda done, total: bar("runs", done / total if total else 1.0))
+    summary = summarise(spec, result.rows)
+    files = write_report(spec, result.rows, out)
+    print(f"campaign: {result.ran} runs in {result.wall_s:.1f} s ({result.runs_per_s:.1f} runs/s); skipped {result.skipped} already done; "
+          f"{summary['failed']} failed")
+    print(f"  {claim(spec, summary)}")
+    print(f"report: {files['report']}")
+    return 0
+
+
 def _with_laws(scenario, laws):
     from dataclasses import replace
 
@@ -456,6 +479,19 @@ def build_parser() -> argparse.ArgumentParser:
     alog.add_argument("log", help="the .tlog")
     alog.add_argument("--out", default="out/ardusub-log", help="report folder (default out/ardusub-log)")
     alog.set_defaults(func=_cmd_ardusub_log)
+
+    camp = sub.add_parser(
+        "campaign",
+        help="run a Monte Carlo campaign or gain sweep on Dask, with a summary report",
+        description="Expand a campaign file (configs/campaigns) into runs, fly them on a Dask cluster (local by default), "
+        "stream the results to a CSV as they finish, and summarise them per law.",
+    )
+    camp.add_argument("campaign", help="campaign name (configs/campaigns/NAME.toml) or path")
+    camp.add_argument("--out", metavar="DIR", help="output folder (default out/campaign-NAME)")
+    camp.add_argument("--scheduler", metavar="ADDRESS", help="an existing Dask scheduler (tcp://host:8786); default: a local cluster")
+    camp.add_argument("--workers", type=int, help="local cluster size (default: one worker per CPU)")
+    camp.add_argument("--resume", action="store_true", help="continue an interrupted campaign: skip the runs already in results.csv")
+    camp.set_defaults(func=_cmd_campaign)
 
     lst = sub.add_parser("list", help="list the vehicles and scenarios in configs/")
     lst.set_defaults(func=_cmd_list)
