@@ -79,9 +79,13 @@ class ScriptedGcs:
                 self.texts.append(msg.text)
         return messages
 
-    def wait_for(self, kind: str, timeout_s: float, predicate=lambda m: True):
+    def wait_for(self, kind: str, timeout_s: float, predicate=lambda m: True, *, alive: Callable[[], bool] | None = None):
+        """The first ``kind`` message that ``predicate`` accepts; RunError after ``timeout_s``
+        or as soon as ``alive`` says the vehicle's process has gone."""
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
+            if alive is not None and not alive():
+                raise RunError(f"the vehicle's process exited while waiting for {kind}")
             for msg in self.pump(0.05):
                 if msg.get_type() == kind and predicate(msg):
                     return msg
@@ -170,7 +174,11 @@ def run_two_process(
     pilot = subprocess.Popen(pilot_cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     sim = None
     try:
-        gcs.wait_for("HEARTBEAT", 60.0, lambda m: m.get_srcSystem() == gcs.target)
+        try:
+            gcs.wait_for("HEARTBEAT", 60.0, lambda m: m.get_srcSystem() == gcs.target, alive=lambda: pilot.poll() is None)
+        except RunError as exc:
+            output = pilot.communicate(timeout=10)[0] if pilot.poll() is not None else ""
+            raise RunError(f"{exc}; the pilot said:\n{output[-2000:]}") from None
         if scenario.mission:
             upload_mission(gcs, scenario)
         if gcs.set_mode(Mode.AUTO) != dialect.MAV_RESULT_ACCEPTED:

@@ -28,14 +28,13 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
-from typing import Callable, Sequence
 
 import numpy as np
 from numba import njit, prange
 
-from autopilot.control import VehicleState
-from autopilot.control import kernels
+from autopilot.control import VehicleState, kernels
 from autopilot.control.base import ControlLaw
 from autopilot.control.computed_torque import ComputedTorque
 from autopilot.control.pd import PD
@@ -83,16 +82,28 @@ class BatchRunError(AuvbridgeError, RuntimeError):
 # The plant: N vehicles, one RK4 step each
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def batch_rk4_step(X, TAU, CURRENT, dt, PACKED):
     """X(t + dt) (N, 12) for N vehicles, vehicle i with state X[i] = [eta_ned, nu_body],
     body wrench TAU[i] (6) and NED current CURRENT[i] (3, m/s) held over the step, model
     PACKED[i] (:attr:`VehicleModel.packed`). Each row is :func:`rk4_vehicle_step`'s, bit for bit.
 
-    Serial: on this 2-core machine a ``prange`` over the vehicles measured slower for a
-    1,000-vehicle step (thread start-up and the allocator's lock outweigh the work); the
-    campaign kernel below is parallel over runs instead, where each thread has 10⁴ steps.
+    Parallel over the vehicles (:func:`batch_rk4_step_serial` is the same on one thread).
+    On this 2-core machine, idle: 0.44 µs per vehicle-step for 1,000 vehicles against
+    1.0 µs serial (alike at 100 and 10,000). With the other core busy (another process, or
+    one batch per core) each parallel step waits for a time slice: 1 to 8 µs, and 29 µs at
+    100 vehicles; the serial kernel stays at 1.0 µs.
     """
+    n = X.shape[0]
+    out = np.empty((n, 12))
+    for i in prange(n):
+        out[i] = rk4_vehicle_step(X[i], TAU[i], CURRENT[i], dt, PACKED[i])
+    return out
+
+
+@njit(cache=True)
+def batch_rk4_step_serial(X, TAU, CURRENT, dt, PACKED):
+    """:func:`batch_rk4_step` on the calling thread."""
     n = X.shape[0]
     out = np.empty((n, 12))
     for i in range(n):
@@ -119,7 +130,8 @@ def _first_invalid(X):
 class BatchPlant:
     """N plants stepped together: vehicle i integrates ``models[i]`` from ``eta0[i]`` (NED)
     and ``nu0[i]`` (body), each (N, 6) or None for zeros, under a constant NED current
-    ``current_ned[i]`` (N, 3, m/s; None for none). The same checks as
+    ``current_ned[i]`` (N, 3, m/s; None for none); ``parallel`` False steps them on the
+    calling thread (for a process that shares the cores with others). The same checks as
     :class:`~sitl.plant.Plant`: a bad or non-finite wrench or a diverged state raises
     :class:`PlantError`, the pitch singularity :class:`SingularityError`, naming the
     vehicle; the state is then left as it was.
@@ -133,9 +145,11 @@ class BatchPlant:
         nu0: np.ndarray | None = None,
         *,
         current_ned: np.ndarray | None = None,
+        parallel: bool = True,
     ):
         if not (math.isfinite(step_s) and step_s > 0.0):
             raise PlantError(f"step_s must be finite and > 0, got {step_s!r}")
+        self._step = batch_rk4_step if parallel else batch_rk4_step_serial
         self.models = tuple(models)
         n = len(self.models)
         if n == 0:
@@ -174,7 +188,7 @@ class BatchPlant:
         if not all_finite(tau):
             bad = int(np.flatnonzero(~np.isfinite(tau).all(axis=1))[0])
             raise PlantError(f"vehicle {bad}: tau_body must be finite, got {tau[bad].tolist()}")
-        x = batch_rk4_step(self._x, np.ascontiguousarray(tau), self._current, self.step_s, self._packed)
+        x = self._step(self._x, np.ascontiguousarray(tau), self._current, self.step_s, self._packed)
         bad, why = _first_invalid(x)
         if bad >= 0:
             if why == _NOT_FINITE:
@@ -286,75 +300,100 @@ def _reference_into(kind, q, t, eta, eta_dot, eta_ddot):
             eta[j] = q[j]
 
 
+@njit(cache=True)
+def _fly_one(
+    i, t, x0, plant_packed, law_packed, current, ref_kind, ref_params, law_kind, gain_a, gain_b,
+    controlled, actuated, count, step_s, eta_out, nu_out, eta_d_out, eta_dot_d_out, tau_out, status, fail_step, fail_x,
+):  # fmt: skip
+    """Run i's whole loop, rows k = 0..N into the (runs, N + 1, 6) outputs. ``status[i]``
+    says why it stopped early (``_RUN_OK`` if it did not), at ``fail_step[i]``, with the
+    offending next state in ``fail_x[i]`` (plant failures)."""
+    steps = t.shape[0] - 1
+    x = x0[i].copy()
+    ctl = controlled[i, : count[i]].copy()
+    act = actuated[i, : count[i]].copy()
+    eta_d = np.zeros(6)
+    eta_dot_d = np.zeros(6)
+    eta_ddot_d = np.zeros(6)
+    p_plant = plant_packed[i]
+    p_law = law_packed[i]
+    ga = gain_a[i]
+    gb = gain_b[i]
+    v_c = current[i]
+    kind = law_kind[i]
+    for k in range(steps + 1):
+        eta = x[0:6]
+        nu = x[6:12]
+        for j in range(6):
+            eta_out[i, k, j] = x[j]
+            nu_out[i, k, j] = x[6 + j]
+        _reference_into(ref_kind[i], ref_params[i], t[k], eta_d, eta_dot_d, eta_ddot_d)
+        if not abs(math.cos(x[4])) >= COS_THETA_MIN:  # the law's check_pitch
+            status[i] = _LAW_FAILED
+            fail_step[i] = k
+            break
+        if kind == _LAW_COMPUTED_TORQUE:
+            tau = kernels.computed_torque(eta, nu, eta_d, eta_dot_d, eta_ddot_d, ga, gb, ctl, act, p_law)
+            if not all_finite(tau):
+                status[i] = _LAW_FAILED
+                fail_step[i] = k
+                break
+        else:
+            tau = kernels.pd(eta, nu, eta_d, eta_dot_d, ga, gb)
+        for j in range(6):
+            eta_d_out[i, k, j] = eta_d[j]
+            eta_dot_d_out[i, k, j] = eta_dot_d[j]
+            tau_out[i, k, j] = tau[j]
+        if k == steps:
+            break
+        if not all_finite(tau):
+            status[i] = _TAU_NOT_FINITE
+            fail_step[i] = k
+            break
+        x_next = rk4_vehicle_step(x, tau, v_c, step_s, p_plant)
+        if not all_finite(x_next):
+            status[i] = _DIVERGED
+        elif not abs(math.cos(x_next[4])) >= COS_THETA_MIN:
+            status[i] = _PLANT_PITCH
+        if status[i] != _RUN_OK:
+            fail_step[i] = k
+            fail_x[i, :] = x_next
+            break
+        x = x_next
+
+
 @njit(cache=True, parallel=True)
 def _fly(
     t, x0, plant_packed, law_packed, current, ref_kind, ref_params, law_kind, gain_a, gain_b,
     controlled, actuated, count, step_s, eta_out, nu_out, eta_d_out, eta_dot_d_out, tau_out, status, fail_step, fail_x,
 ):  # fmt: skip
-    """Every run's whole loop; run i's rows k = 0..N into the (runs, N + 1, 6) outputs.
-    ``status[i]`` says why run i stopped early (``_RUN_OK`` if it did not), at ``fail_step[i]``
-    with the offending next state in ``fail_x[i]`` (plant failures)."""
-    runs = x0.shape[0]
-    steps = t.shape[0] - 1
-    for i in prange(runs):
-        x = x0[i].copy()
-        ctl = controlled[i, : count[i]].copy()
-        act = actuated[i, : count[i]].copy()
-        eta_d = np.zeros(6)
-        eta_dot_d = np.zeros(6)
-        eta_ddot_d = np.zeros(6)
-        p_plant = plant_packed[i]
-        p_law = law_packed[i]
-        ga = gain_a[i]
-        gb = gain_b[i]
-        v_c = current[i]
-        kind = law_kind[i]
-        for k in range(steps + 1):
-            eta = x[0:6]
-            nu = x[6:12]
-            for j in range(6):
-                eta_out[i, k, j] = x[j]
-                nu_out[i, k, j] = x[6 + j]
-            _reference_into(ref_kind[i], ref_params[i], t[k], eta_d, eta_dot_d, eta_ddot_d)
-            if not abs(math.cos(x[4])) >= COS_THETA_MIN:  # the law's check_pitch
-                status[i] = _LAW_FAILED
-                fail_step[i] = k
-                break
-            if kind == _LAW_COMPUTED_TORQUE:
-                tau = kernels.computed_torque(eta, nu, eta_d, eta_dot_d, eta_ddot_d, ga, gb, ctl, act, p_law)
-                if not all_finite(tau):
-                    status[i] = _LAW_FAILED
-                    fail_step[i] = k
-                    break
-            else:
-                tau = kernels.pd(eta, nu, eta_d, eta_dot_d, ga, gb)
-            for j in range(6):
-                eta_d_out[i, k, j] = eta_d[j]
-                eta_dot_d_out[i, k, j] = eta_dot_d[j]
-                tau_out[i, k, j] = tau[j]
-            if k == steps:
-                break
-            if not all_finite(tau):
-                status[i] = _TAU_NOT_FINITE
-                fail_step[i] = k
-                break
-            x_next = rk4_vehicle_step(x, tau, v_c, step_s, p_plant)
-            if not all_finite(x_next):
-                status[i] = _DIVERGED
-            elif not abs(math.cos(x_next[4])) >= COS_THETA_MIN:
-                status[i] = _PLANT_PITCH
-            if status[i] != _RUN_OK:
-                fail_step[i] = k
-                fail_x[i, :] = x_next
-                break
-            x = x_next
+    """Every run's loop (:func:`_fly_one`), the runs in parallel."""
+    for i in prange(x0.shape[0]):
+        _fly_one(
+            i, t, x0, plant_packed, law_packed, current, ref_kind, ref_params, law_kind, gain_a, gain_b,
+            controlled, actuated, count, step_s, eta_out, nu_out, eta_d_out, eta_dot_d_out, tau_out, status, fail_step, fail_x,
+        )  # fmt: skip
+
+
+@njit(cache=True)
+def _fly_serial(
+    t, x0, plant_packed, law_packed, current, ref_kind, ref_params, law_kind, gain_a, gain_b,
+    controlled, actuated, count, step_s, eta_out, nu_out, eta_d_out, eta_dot_d_out, tau_out, status, fail_step, fail_x,
+):  # fmt: skip
+    """:func:`_fly` on the calling thread."""
+    for i in range(x0.shape[0]):
+        _fly_one(
+            i, t, x0, plant_packed, law_packed, current, ref_kind, ref_params, law_kind, gain_a, gain_b,
+            controlled, actuated, count, step_s, eta_out, nu_out, eta_d_out, eta_dot_d_out, tau_out, status, fail_step, fail_x,
+        )  # fmt: skip
 
 
 # --------------------------------------------------------------------------------------
 # Runs
 
 #: a run: a scenario, a law name and optionally the plant's vehicle (model error: the law
-#: keeps the scenario's vehicle, the plant flies this one at the scenario's fidelity)
+#: keeps the scenario's vehicle, the plant flies this one at the scenario's fidelity; it
+#: replaces ``scenario.plant_vehicle``)
 Run = tuple[Scenario, str] | tuple[Scenario, str, VehicleParams | None]
 
 
@@ -379,7 +418,8 @@ def _prepare(index: int, run: Run) -> _Prepared:
     where = f"run {index} ({scenario.name}, {law_name}; {scenario.source or 'no file'})"
     reference = scenario.reference
     if type(reference) not in _REFERENCES:
-        raise BatchUnsupportedError(f"{where}: reference {type(reference).__name__} is not one the batch flies ({', '.join(t.__name__ for t in _REFERENCES)})")
+        known = ", ".join(t.__name__ for t in _REFERENCES)
+        raise BatchUnsupportedError(f"{where}: reference {type(reference).__name__} is not one the batch flies ({known})")
     ref_kind, ref_params = _REFERENCES[type(reference)]
     psd = scenario.estimation.disturbance_psd
     if psd is not None and np.any(np.asarray(psd) != 0.0):
@@ -387,16 +427,21 @@ def _prepare(index: int, run: Run) -> _Prepared:
     current = scenario.current()
     if current is not None and type(current) is not ConstantCurrent:
         raise BatchUnsupportedError(f"{where}: plant.current {type(current).__name__} is not flown by the batch, only a constant current")
-    plant_model = scenario.plant_model() if plant_vehicle is None else VehicleModel(plant_vehicle, scenario.fidelity)
+    if plant_vehicle is not None:
+        scenario = replace(scenario, plant_vehicle=plant_vehicle)
+    plant_model = scenario.plant_model()
     if current is not None and not plant_model.supports_current:  # what Plant refuses
         raise PlantError(f"{where}: a current needs fidelity 'full'; the plant's model is {plant_model.fidelity!r}")
     check_pitch(float(scenario.initial_eta[4]))
     # the law exactly as run_closed_loop's autopilot builds it, truth-fed and ideal
-    flown = replace(scenario, estimation=replace(scenario.estimation, mode="truth"), actuators=replace(scenario.actuators, mode="ideal"))
+    flown = replace(
+        scenario, estimation=replace(scenario.estimation, mode="truth"), actuators=replace(scenario.actuators, mode="ideal")
+    )
     autopilot = build_autopilot(flown, law_name)
     law, _ = autopilot.law(autopilot.axes)
     if type(law) not in _LAWS:
-        raise BatchUnsupportedError(f"{where}: law {law_name!r} ({type(law).__name__}) is not one the batch flies ({', '.join(t.__name__ for t in _LAWS)})")
+        known = ", ".join(t.__name__ for t in _LAWS)
+        raise BatchUnsupportedError(f"{where}: law {law_name!r} ({type(law).__name__}) is not one the batch flies ({known})")
     return _Prepared(
         index=index,
         scenario=scenario,
@@ -410,19 +455,22 @@ def _prepare(index: int, run: Run) -> _Prepared:
     )
 
 
-def run_batch_truth(runs: Sequence[Run]) -> list[RunResult | BatchRunError]:
+def run_batch_truth(runs: Sequence[Run], *, parallel: bool = True) -> list[RunResult | BatchRunError]:
     """Fly every run truth-fed on ideal actuators; one result per run, in order.
 
-    A run is ``(scenario, law_name)`` or ``(scenario, law_name, plant_vehicle)`` where
-    ``plant_vehicle`` (a :class:`VehicleParams`, or None) replaces the scenario's vehicle in
-    the plant only. Runs with the same step and number of steps are flown in one kernel
-    call. A run that fails is returned as its :class:`BatchRunError` (not raised): the others
-    complete. Setup problems (a reference, law, current or disturbance the batch does not
-    fly) raise :class:`BatchUnsupportedError` before anything is flown.
+    A run is ``(scenario, law_name)`` or ``(scenario, law_name, plant_vehicle)``, where
+    ``plant_vehicle`` (a :class:`VehicleParams`, or None) is the vehicle the plant flies in
+    place of ``scenario.plant_vehicle`` (the law keeps ``scenario.vehicle``'s model). Runs
+    with the same step and number of steps are flown in one kernel call, spread over the
+    cores (``parallel`` False: on the calling thread, for a process that shares the cores
+    with others). A run that fails is returned as its :class:`BatchRunError`, not raised:
+    the others complete. What the batch does not fly (a reference, law, current or
+    disturbance) raises :class:`BatchUnsupportedError` before anything is flown.
 
     Each :class:`RunResult` is run_closed_loop's for the truth-fed ideal scenario:
     ``actuators = "ideal"``, no estimation or thruster record, ``tau_applied`` None;
-    ``wall_s`` is its kernel call's wall time shared equally among the runs in it.
+    ``wall_s`` is its kernel call's wall time shared equally among the runs in it. Its
+    arrays are views into one block per kernel call (copy them to keep one run alone).
     """
     prepared = [_prepare(i, run) for i, run in enumerate(runs)]
     groups: dict[tuple[float, int], list[_Prepared]] = {}
@@ -430,12 +478,12 @@ def run_batch_truth(runs: Sequence[Run]) -> list[RunResult | BatchRunError]:
         groups.setdefault((run.scenario.step_s, run.scenario.steps), []).append(run)
     results: list[RunResult | BatchRunError | None] = [None] * len(prepared)
     for (step_s, steps), group in groups.items():
-        for run, result in zip(group, _fly_group(group, step_s, steps)):
+        for run, result in zip(group, _fly_group(group, step_s, steps, parallel)):
             results[run.index] = result
     return results  # type: ignore[return-value]
 
 
-def _fly_group(group: list[_Prepared], step_s: float, steps: int) -> list[RunResult | BatchRunError]:
+def _fly_group(group: list[_Prepared], step_s: float, steps: int, parallel: bool) -> list[RunResult | BatchRunError]:
     n_runs = len(group)
     t = np.array([wire_time(k * step_s) for k in range(steps + 1)])  # Plant.t is t0 + k * step_s, t0 = 0
 
@@ -449,7 +497,7 @@ def _fly_group(group: list[_Prepared], step_s: float, steps: int) -> list[RunRes
     fail_step = np.zeros(n_runs, dtype=np.int64)
     fail_x = np.zeros((n_runs, 12))
     started = time.perf_counter()
-    _fly(
+    (_fly if parallel else _fly_serial)(
         t,
         x0,
         stack([r.plant_packed for r in group]),

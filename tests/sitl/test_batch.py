@@ -7,16 +7,23 @@ from __future__ import annotations
 
 import math
 import re
-from dataclasses import dataclass, fields, replace
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from autopilot.errors import SingularityError
 from autopilot.model.vehicle import VehicleModel, VehicleParams
-from autopilot.reference import ReferenceSample
+from autopilot.reference import ReferenceSample, Setpoint
 from drivers.configfiles import load_vehicle
-from sitl.batch import BatchPlant, BatchRunError, BatchUnsupportedError, batch_rk4_step, run_batch_truth
+from sitl.batch import (
+    BatchPlant,
+    BatchRunError,
+    BatchUnsupportedError,
+    batch_rk4_step,
+    batch_rk4_step_serial,
+    run_batch_truth,
+)
 from sitl.environment import ConstantCurrent
 from sitl.integrators import rk4_vehicle_step
 from sitl.metrics import axis_metrics
@@ -33,21 +40,6 @@ def truth_ideal(scenario: Scenario) -> Scenario:
     return replace(scenario, estimation=replace(scenario.estimation, mode="truth"), actuators=replace(scenario.actuators, mode="ideal"))
 
 
-@dataclass(frozen=True)
-class PlantVehicleScenario(Scenario):
-    """A scenario whose plant flies ``plant_vehicle`` while the law keeps ``vehicle``'s
-    model: the single-run reference for a batch run with a plant override."""
-
-    plant_vehicle: VehicleParams | None = None
-
-    def plant_model(self) -> VehicleModel:
-        return VehicleModel(self.plant_vehicle, self.fidelity)
-
-
-def with_plant_vehicle(scenario: Scenario, plant_vehicle: VehicleParams) -> PlantVehicleScenario:
-    return PlantVehicleScenario(**{f.name: getattr(scenario, f.name) for f in fields(Scenario)}, plant_vehicle=plant_vehicle)
-
-
 def more_damping(vehicle: VehicleParams, factor: float = 1.2) -> VehicleParams:
     return replace(vehicle, damping_linear=vehicle.damping_linear * factor, damping_quadratic=vehicle.damping_quadratic * factor)
 
@@ -61,7 +53,8 @@ def assert_same_run(batch: RunResult, single: RunResult, scenario: Scenario) -> 
     assert (batch.scenario, batch.law, batch.gains, batch.actuators) == (single.scenario, single.law, single.gains, single.actuators)
     assert batch.tau_applied is None and batch.thrusters is None and batch.estimation is None
     assert single.tau_applied is None and single.thrusters is None and single.estimation is None
-    for mb, ms in zip(axis_metrics(batch, scenario.metrics, scenario.control.axes), axis_metrics(single, scenario.metrics, scenario.control.axes), strict=True):
+    spec, axes = scenario.metrics, scenario.control.axes
+    for mb, ms in zip(axis_metrics(batch, spec, axes), axis_metrics(single, spec, axes), strict=True):
         for key, value in ms.as_row().items():
             other = mb.as_row()[key]
             if isinstance(value, float):
@@ -91,16 +84,9 @@ def test_batch_plant_repeats_each_single_plant_bit_for_bit():
     rng = np.random.default_rng(11)
     eta0 = np.concatenate((rng.normal(0.0, 2.0, (n, 3)), rng.normal(0.0, 0.2, (n, 3))), axis=1)
     nu0 = rng.normal(0.0, 0.3, (n, 6))
-    current = np.zeros((n, 3))
-    current[[1, 2, 4]] = [[0.3, -0.1, 0.0], [0.0, 0.25, 0.02], [-0.2, 0.1, 0.0]]  # full fidelity only
-    batch = BatchPlant(models, 0.01, eta0, nu0, current_ned=current)
-    singles = [
-        Plant(m, 0.01, eta0=eta0[i], nu0=nu0[i], current=ConstantCurrent(math.hypot(*current[i, :2]), math.atan2(current[i, 1], current[i, 0]), current[i, 2]) if current[i].any() else None)
-        for i, m in enumerate(models)
-    ]
-    for i, plant in enumerate(singles):  # the ConstantCurrent above is the same velocity to round-off only
-        if plant.current is not None:
-            plant.current = type("Fixed", (), {"velocity_ned": staticmethod(lambda t, v=current[i].copy(): v)})()
+    currents = [None, ConstantCurrent(0.3, 1.0), ConstantCurrent(0.25, 2.0, 0.02), None, ConstantCurrent(0.2, -0.5)]  # full fidelity only
+    batch = BatchPlant(models, 0.01, eta0, nu0, current_ned=np.array([c.velocity_ned(0.0) if c else np.zeros(3) for c in currents]))
+    singles = [Plant(m, 0.01, eta0=eta0[i], nu0=nu0[i], current=currents[i]) for i, m in enumerate(models)]
     scale = np.array([20.0, 20.0, 20.0, 0.5, 0.5, 1.0])
     for _ in range(1000):
         tau = rng.normal(0.0, 1.0, (n, 6)) * scale
@@ -121,10 +107,12 @@ def test_batch_rk4_step_is_the_single_step_per_row():
     TAU = rng.normal(0.0, 10.0, (len(models), 6))
     CURRENT = rng.normal(0.0, 0.2, (len(models), 3))
     PACKED = np.stack([m.packed for m in models])
+    inputs = [a.copy() for a in (X, TAU, CURRENT, PACKED)]
     out = batch_rk4_step(X, TAU, CURRENT, 0.02, PACKED)
     for i in range(len(models)):
         assert np.array_equal(out[i], rk4_vehicle_step(X[i], TAU[i], CURRENT[i], 0.02, PACKED[i]))
-    assert np.array_equal(X, X)  # inputs untouched is checked by the Plant test above too
+    assert np.array_equal(batch_rk4_step_serial(X, TAU, CURRENT, 0.02, PACKED), out)
+    assert all(np.array_equal(a, b) for a, b in zip(inputs, (X, TAU, CURRENT, PACKED)))
 
 
 def test_batch_plant_checks_like_plant():
@@ -140,7 +128,8 @@ def test_batch_plant_checks_like_plant():
     assert np.array_equal(plant.eta_ned, before) and plant.t == 0.0
     with pytest.raises(SingularityError, match="vehicle 1"):
         BatchPlant(models, 0.01, eta0=np.array([np.zeros(6), [0.0, 0.0, 0.0, 0.0, math.pi / 2, 0.0]]))
-    near = BatchPlant(models, 0.01, eta0=np.array([np.zeros(6), [0.0, 0.0, 0.0, 0.0, math.radians(89.9), 0.0]]), nu0=np.array([np.zeros(6), [0.0] * 4 + [0.5, 0.0]]))
+    pitched = np.array([np.zeros(6), [0.0, 0.0, 0.0, 0.0, math.radians(89.9), 0.0]])
+    near = BatchPlant(models, 0.01, eta0=pitched, nu0=np.array([np.zeros(6), [0.0, 0.0, 0.0, 0.0, 0.2, 0.0]]))  # one step to 89.98°
     with pytest.raises(SingularityError, match="vehicle 1: pitch"):
         for _ in range(10):
             near.advance(np.zeros((2, 6)))
@@ -155,7 +144,8 @@ def test_batch_plant_checks_like_plant():
 @pytest.fixture(scope="module")
 def seed_runs():
     """One batch: both seed paths with both laws, and path 1 with a plant more damped than
-    the law's model (both laws); each with its single-run reference."""
+    the law's model (computed torque by the run's override, PD by the scenario's own
+    ``plant_vehicle``); each with its single-run reference."""
     runs, references = [], []
     for name in ("seed-path1", "seed-path2"):
         scenario = load_scenario(name)  # estimate-fed in its file: the batch flies it truth-fed
@@ -164,9 +154,8 @@ def seed_runs():
             references.append((truth_ideal(scenario), law))
     scenario = load_scenario("seed-path1")
     plant_vehicle = more_damping(scenario.vehicle)
-    for law in LAWS:
-        runs.append((scenario, law, plant_vehicle))
-        references.append((with_plant_vehicle(truth_ideal(scenario), plant_vehicle), law))
+    runs += [(scenario, "computed-torque", plant_vehicle), (replace(scenario, plant_vehicle=plant_vehicle), "pd")]
+    references += [(replace(truth_ideal(scenario), plant_vehicle=plant_vehicle), law) for law in LAWS]
     results = run_batch_truth(runs)
     return runs, references, results
 
@@ -182,12 +171,17 @@ def test_the_plant_override_changes_the_run(seed_runs):
     runs, _, results = seed_runs
     for law in LAWS:
         same = next(r for run, r in zip(runs, results) if run[0].name == "seed-path1" and run[1] == law and len(run) == 2)
-        other = next(r for run, r in zip(runs, results) if run[1] == law and len(run) == 3)
+        other = next(r for run, r in zip(runs, results) if run[1] == law and (len(run) == 3 or run[0].plant_vehicle is not None))
         assert np.max(np.abs(same.eta_ned - other.eta_ned)) > 1e-4
 
 
-def test_constant_current_on_the_full_model():
-    scenario = replace(load_scenario("bluerov2-heavy-path1"), duration_s=3.0, current_table={"kind": "constant", "speed_m_s": 0.3, "direction_deg": 60.0})
+def test_setpoint_in_a_constant_current_on_the_full_model():
+    scenario = replace(
+        load_scenario("bluerov2-heavy-path1"),
+        duration_s=5.0,
+        reference=Setpoint((1.0, -2.0, 3.0, 0.0, 0.0, 0.5)),
+        current_table={"kind": "constant", "speed_m_s": 0.3, "direction_deg": 60.0},
+    )
     results = run_batch_truth([(scenario, law) for law in LAWS])
     for law, result in zip(LAWS, results):
         assert_same_run(result, run_closed_loop(truth_ideal(scenario), law), truth_ideal(scenario))
@@ -219,6 +213,10 @@ def test_failed_runs_are_reported_and_the_others_complete():
     assert isinstance(results[3].cause, PlantError) and "diverged" in str(results[3].cause)
     assert results[2].index == 2 and "run 2 (seed-path1, computed-torque)" in str(results[2])
     assert len(results[4].t) == 151
+    for a, b in zip(results, run_batch_truth(runs, parallel=False), strict=True):
+        assert type(a) is type(b)
+        a, b = (a, b) if isinstance(a, RunResult) else (a.partial, b.partial)
+        assert all(np.array_equal(getattr(a, name), getattr(b, name)) for name in ARRAYS)
 
 
 class Circle:
@@ -229,8 +227,8 @@ class Circle:
 @pytest.mark.parametrize(
     "change, match",
     [
-        (dict(current_table={"kind": "gauss-markov", "speed_m_s": 0.2}), "GaussMarkovCurrent"),
-        (dict(reference=Circle()), "reference Circle"),
+        ({"current_table": {"kind": "gauss-markov", "speed_m_s": 0.2}}, "GaussMarkovCurrent"),
+        ({"reference": Circle()}, "reference Circle"),
         ("disturbance", "disturbance_accel_psd"),
     ],
 )
