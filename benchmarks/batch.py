@@ -66,32 +66,25 @@ def batch_plant() -> list[Measurement]:
     nu0 = rng.normal(0.0, 0.2, (VEHICLES, 6))
     tau = rng.normal(0.0, 1.0, (VEHICLES, 6)) * np.array([20.0, 20.0, 20.0, 0.2, 0.2, 1.0])
 
-    def make_batch() -> BatchPlant:
-        return BatchPlant(models, 0.01, eta0, nu0)
+    def plant_rows(parallel: bool | None, goal: float | None, note: str) -> Measurement:
+        samples = _timed(
+            lambda: BatchPlant(models, 0.01, eta0, nu0, parallel=parallel), lambda p: p.advance(tau), blocks=20, calls=25, per=VEHICLES
+        )
+        kind = "kernel by timing" if parallel is None else f"parallel={parallel}"
+        return summarise(f"BatchPlant.advance {VEHICLES} veh, {kind}", "µs", samples, goal, note)
 
-    batch = summarise(
-        f"BatchPlant.advance, {VEHICLES} vehicles, per vehicle-step",
-        "µs",
-        _timed(make_batch, lambda p: p.advance(tau), blocks=20, calls=25, per=VEHICLES),
-        1e6 / VEHICLE_STEPS_PER_S_GOAL,
-    )
-
-    serial = summarise(
-        f"BatchPlant.advance serial, {VEHICLES} vehicles, per vehicle-step",
-        "µs",
-        _timed(lambda: BatchPlant(models, 0.01, eta0, nu0, parallel=False), lambda p: p.advance(tau), blocks=20, calls=25, per=VEHICLES),
-        None,
-        "parallel=False: one thread",
-    )
+    batch = plant_rows(None, 1e6 / VEHICLE_STEPS_PER_S_GOAL, "")
+    parallel = plant_rows(True, None, "per vehicle-step, the parallel kernel")
+    serial = plant_rows(False, None, "per vehicle-step, one thread")
     X = np.concatenate((eta0, nu0), axis=1)
     packed = np.stack([m.packed for m in models])
     current = np.zeros((VEHICLES, 3))
     kernel = summarise(
-        f"batch_rk4_step, {VEHICLES} vehicles, per vehicle-step",
+        f"batch_rk4_step {VEHICLES} veh, no checks",
         "µs",
         _timed(lambda: None, lambda _: batch_rk4_step(X, tau, current, 0.01, packed), blocks=1, calls=500, per=VEHICLES),
         None,
-        "the kernel alone, no checks",
+        "per vehicle-step, the parallel kernel alone",
     )
 
     def make_single() -> list[Plant]:
@@ -102,19 +95,19 @@ def batch_plant() -> list[Measurement]:
             plant.advance(tau[i])
 
     single = summarise(
-        "Plant.advance (checks), one vehicle, the same models",
+        "Plant.advance (checks), one vehicle",
         "µs",
         _timed(make_single, step_single, blocks=20, calls=250, per=4),
         None,
-        "the four model kinds in turn",
+        "the same models, the four kinds in turn",
     )
     speed_up = single.median / batch.median
     batch = replace(
         batch,
-        note=f"{1.0 / batch.median:.2f} M vehicle-steps/s (goal >= {VEHICLE_STEPS_PER_S_GOAL / 1e6:g} M); "
+        note=f"per vehicle-step: {1.0 / batch.median:.2f} M vehicle-steps/s (goal >= {VEHICLE_STEPS_PER_S_GOAL / 1e6:g} M); "
         f"{speed_up:.1f}x Plant.advance (goal >= {SPEED_UP_GOAL:g}x{'' if speed_up >= SPEED_UP_GOAL else ': NOT MET'})",
     )
-    return [batch, serial, kernel, single, *campaign()]
+    return [batch, parallel, serial, kernel, single, *campaign()]
 
 
 def campaign() -> list[Measurement]:
@@ -141,9 +134,9 @@ def campaign() -> list[Measurement]:
         start = time.perf_counter()
         run_closed_loop(truth, law)
         single.append((time.perf_counter() - start) * 1e3)
-    row = summarise(f"run_batch_truth seed-path1 100 s, {CAMPAIGN_RUNS} runs, per run", "ms", samples, None)
+    row = summarise(f"run_batch_truth path1 100 s, {CAMPAIGN_RUNS} runs", "ms", samples, None)
     note = (
-        f"{1e3 / row.median:.0f} runs/s; run_closed_loop truth-fed {np.mean(single):.0f} ms per run here "
+        f"per run, both laws: {1e3 / row.median:.0f} runs/s; run_closed_loop truth-fed {np.mean(single):.0f} ms per run here "
         f"({np.mean(single) / row.median:.0f}x); {failed} failed"
     )
     return [replace(row, note=note)]

@@ -174,6 +174,9 @@ def estimation() -> list[Measurement]:
     return rows
 
 
-from benchmarks import can, replay, sitl_mavlink  # noqa: E402  (issues 5, 6 and 7)
+from benchmarks import batch, campaign, can, replay, sitl_mavlink  # noqa: E402  (issues 5-8)
 
-STAGES = [plant_step, law_evaluation, compare_wall, allocation, estimation, *sitl_mavlink.STAGES, *can.STAGES, *replay.STAGES]
+STAGES = [
+    plant_step, law_evaluation, compare_wall, allocation, estimation,
+    *sitl_mavlink.STAGES, *can.STAGES, *replay.STAGES, *batch.STAGES, *campaign.STAGES,
+]

@@ -21,7 +21,7 @@ pitch singularity, a wrench the actuated axes cannot give, a diverging plant) is
 a :class:`BatchRunError` in its place; the other runs complete.
 
 :class:`BatchPlant` is the plant part alone: N vehicles, each its own model, stepped by
-:func:`batch_rk4_step`.
+:func:`batch_rk4_step` (parallel over the vehicles) or :func:`batch_rk4_step_serial`.
 """
 
 from __future__ import annotations
@@ -89,10 +89,10 @@ def batch_rk4_step(X, TAU, CURRENT, dt, PACKED):
     PACKED[i] (:attr:`VehicleModel.packed`). Each row is :func:`rk4_vehicle_step`'s, bit for bit.
 
     Parallel over the vehicles (:func:`batch_rk4_step_serial` is the same on one thread).
-    On this 2-core machine, idle: 0.44 µs per vehicle-step for 1,000 vehicles against
+    On this 2-core machine, idle: 0.42-0.44 µs per vehicle-step for 1,000 vehicles against
     1.0 µs serial (alike at 100 and 10,000). With the other core busy (another process, or
-    one batch per core) each parallel step waits for a time slice: 1 to 8 µs, and 29 µs at
-    100 vehicles; the serial kernel stays at 1.0 µs.
+    one batch per core) each parallel call can wait for a time slice: up to 8 µs per
+    vehicle-step, 29 µs at 100 vehicles; the serial kernel stays at 1.0 µs.
     """
     n = X.shape[0]
     out = np.empty((n, 12))
@@ -130,12 +130,18 @@ def _first_invalid(X):
 class BatchPlant:
     """N plants stepped together: vehicle i integrates ``models[i]`` from ``eta0[i]`` (NED)
     and ``nu0[i]`` (body), each (N, 6) or None for zeros, under a constant NED current
-    ``current_ned[i]`` (N, 3, m/s; None for none); ``parallel`` False steps them on the
-    calling thread (for a process that shares the cores with others). The same checks as
+    ``current_ned[i]`` (N, 3, m/s; None for none). ``parallel`` True steps them with
+    :func:`batch_rk4_step`, False with :func:`batch_rk4_step_serial`, None (the default)
+    with whichever was the faster when both were last timed (on two steps of every
+    ``PROBE_EVERY``: the parallel kernel loses when the cores are busy with other work).
+    Either gives the same state, bit for bit. The same checks as
     :class:`~sitl.plant.Plant`: a bad or non-finite wrench or a diverged state raises
     :class:`PlantError`, the pitch singularity :class:`SingularityError`, naming the
     vehicle; the state is then left as it was.
     """
+
+    #: steps between two timings of the kernels (``parallel`` None)
+    PROBE_EVERY = 500
 
     def __init__(
         self,
@@ -145,11 +151,13 @@ class BatchPlant:
         nu0: np.ndarray | None = None,
         *,
         current_ned: np.ndarray | None = None,
-        parallel: bool = True,
+        parallel: bool | None = None,
     ):
         if not (math.isfinite(step_s) and step_s > 0.0):
             raise PlantError(f"step_s must be finite and > 0, got {step_s!r}")
-        self._step = batch_rk4_step if parallel else batch_rk4_step_serial
+        self._adaptive = parallel is None
+        self._kernel = batch_rk4_step_serial if parallel is False else batch_rk4_step
+        self._probe_ns = [0, 0]
         self.models = tuple(models)
         n = len(self.models)
         if n == 0:
@@ -188,7 +196,7 @@ class BatchPlant:
         if not all_finite(tau):
             bad = int(np.flatnonzero(~np.isfinite(tau).all(axis=1))[0])
             raise PlantError(f"vehicle {bad}: tau_body must be finite, got {tau[bad].tolist()}")
-        x = self._step(self._x, np.ascontiguousarray(tau), self._current, self.step_s, self._packed)
+        x = self._integrate(np.ascontiguousarray(tau))
         bad, why = _first_invalid(x)
         if bad >= 0:
             if why == _NOT_FINITE:
@@ -199,6 +207,23 @@ class BatchPlant:
                 raise SingularityError(f"vehicle {bad}: {exc}") from exc
         self._x = x
         self._steps += 1
+
+    def _integrate(self, tau: np.ndarray) -> np.ndarray:
+        phase = self._steps % self.PROBE_EVERY
+        if not self._adaptive or phase > 1:
+            return self._kernel(self._x, tau, self._current, self.step_s, self._packed)
+        kernel = (batch_rk4_step_serial, batch_rk4_step)[phase]
+        started = time.perf_counter_ns()
+        x = kernel(self._x, tau, self._current, self.step_s, self._packed)
+        self._probe_ns[phase] = time.perf_counter_ns() - started
+        if phase == 1:
+            self._kernel = batch_rk4_step if self._probe_ns[1] < self._probe_ns[0] else batch_rk4_step_serial
+        return x
+
+    @property
+    def parallel(self) -> bool:
+        """Whether the parallel kernel steps the vehicles (now, when chosen by timing)."""
+        return self._kernel is batch_rk4_step
 
     @property
     def eta_ned(self) -> np.ndarray:

@@ -28,7 +28,8 @@ A campaign file (``configs/campaigns/*.toml``)::
     damping_ratio = 1.0
 
     [report]
-    rms_bound = [1.0, 1.0, 0.5, 2.0]   # per controlled axis (m, deg): "met the bound"
+    rms_bound = [1.0, 1.0, 0.5, 2.0]   # per controlled axis (m, deg): a run met the bound when
+                                       # its largest error after the transient is within it
 
 A distribution is a number (fixed), ``{ uniform = [low, high] }``, ``{ normal = [mean,
 sigma] }`` or ``{ grid = [values...] }``; grids form a Cartesian product, and each grid
@@ -330,7 +331,7 @@ def execute_run(spec: CampaignSpec, run: RunSpec, hook: Callable[[CampaignSpec, 
     from sitl.metrics import axis_metrics
     from sitl.runner import run_closed_loop
 
-    row: dict[str, Any] = {"run_id": run.run_id, "law": run.law, "grid": run.grid_index, "sample": run.sample, "seed": spec.seed}
+    row = _row(spec, run)
     started = time.perf_counter()
     try:
         if hook is not None:
@@ -352,9 +353,59 @@ def execute_run(spec: CampaignSpec, run: RunSpec, hook: Callable[[CampaignSpec, 
     return row
 
 
+def _row(spec: CampaignSpec, run: RunSpec) -> dict[str, Any]:
+    return {"run_id": run.run_id, "law": run.law, "grid": run.grid_index, "sample": run.sample, "seed": spec.seed}
+
+
+def batchable(scenario: Scenario) -> bool:
+    """Runs the batch plant flies: truth-fed, ideal actuators, no disturbance."""
+    return (
+        scenario.estimation.mode == "truth"
+        and scenario.actuators.mode == "ideal"
+        and scenario.estimation.disturbance_psd is None
+        and (scenario.current_table is None or scenario.current_table.get("kind", "constant") == "constant")
+    )
+
+
 def execute_chunk(spec: CampaignSpec, runs: list[RunSpec], hook: Callable[[CampaignSpec, RunSpec], None] | None = None) -> list[dict[str, Any]]:
-    """Several runs in one task (one Dask task costs milliseconds; a truth-fed run less)."""
-    return [execute_run(spec, run, hook) for run in runs]
+    """Several runs in one task (one Dask task costs milliseconds; a truth-fed run less).
+    Truth-fed runs on ideal actuators go through the batch plant (:mod:`sitl.batch`), all of
+    the chunk in one compiled loop; the rest one by one. Either way a run's row is the same."""
+    from sitl.batch import BatchRunError, BatchUnsupportedError, run_batch_truth
+    from sitl.metrics import axis_metrics
+
+    if hook is not None or not runs:
+        return [execute_run(spec, run, hook) for run in runs]
+    drawn = []
+    for run in runs:
+        try:
+            drawn.append(draw(spec, run))
+        except Exception:  # noqa: BLE001 - let the one-by-one path record it
+            return [execute_run(spec, r) for r in runs]
+    if not all(batchable(scenario) for scenario, _ in drawn):
+        return [execute_run(spec, run) for run in runs]
+    started = time.perf_counter()
+    try:
+        results = run_batch_truth([(scenario, run.law) for (scenario, _), run in zip(drawn, runs)], parallel=False)
+    except BatchUnsupportedError:
+        return [execute_run(spec, run) for run in runs]
+    each = (time.perf_counter() - started) / len(runs)
+    rows = []
+    for run, (scenario, d), result in zip(runs, drawn, results):
+        row = _row(spec, run)
+        row.update({f"x_{k}": v for k, v in d.factors.items()})
+        row["model_error"] = d.magnitude
+        if isinstance(result, BatchRunError):
+            cause = result.cause
+            row["status"], row["error"] = "failed", f"{type(cause).__name__}: {cause}".replace("\n", " ")[:300]
+        else:
+            for m in axis_metrics(result, scenario.metrics, scenario.control.axes):
+                for name in METRICS:
+                    row[f"{m.axis}_{name}"] = float(getattr(m, name))
+            row["status"], row["error"] = "ok", ""
+        row["wall_s"] = each
+        rows.append(row)
+    return rows
 
 
 # ------------------------------------------------------------------------------------------
@@ -522,7 +573,9 @@ def summarise(spec: CampaignSpec, rows: list[dict[str, Any]]) -> dict[str, Any]:
             if values.size:
                 entry |= {"median": float(np.median(values)), "p5": float(np.percentile(values, 5)), "p95": float(np.percentile(values, 95))}
                 if spec.rms_bound is not None:
-                    entry["within_bound"] = float(np.mean(values <= spec.rms_bound[i]))
+                    # the bound is on tracking: the largest error once the transient is over
+                    after = np.array([r.get(f"{axis}_max_after_transient") for r in mine], dtype=np.float64)
+                    entry["within_bound"] = float(np.mean(np.nan_to_num(after, nan=np.inf) <= spec.rms_bound[i]))
             per_axis[axis] = entry
         out["laws"][law] = per_axis
     if len(spec.laws) >= 2:
@@ -587,7 +640,7 @@ def write_report(spec: CampaignSpec, rows: list[dict[str, Any]], out_dir: str | 
     plt.close(fig)
     lines = [f"# Campaign {spec.name}", "", f"Scenario `{spec.base.name}`, laws {', '.join(spec.laws)}; {summary['runs']} runs, "
              f"{summary['ok']} ok, {summary['failed']} failed.", "", f"**{claim(spec, summary)}.**", "",
-             "| law | axis | median RMS | 5th pct | 95th pct | within bound |", "| --- | --- | --- | --- | --- | --- |"]
+             "| law | axis | median RMS | 5th pct | 95th pct | max error after the transient within bound |", "| --- | --- | --- | --- | --- | --- |"]
     for law, per_axis in summary["laws"].items():
         for axis, e in per_axis.items():
             if e["n"]:
