@@ -632,6 +632,7 @@ def write_report(spec: CampaignSpec, rows: list[dict[str, Any]], out_dir: str | 
             mine = [r for r in ok if r["law"] == law]
             panel.scatter([r.get("model_error", 0.0) for r in mine], [r.get(f"{axis}_rms") for r in mine], s=6, alpha=0.5, label=law)
         panel.set_xlabel("model error (max |factor - 1|)")
+        panel.set_yscale("log")  # diverged runs sit decades above the others
         panel.set_title(f"{axis} RMS")
     np.atleast_1d(panels)[0].legend(fontsize=7)
     fig.tight_layout()
