@@ -105,7 +105,10 @@ def test_a_run_that_raises_is_recorded_with_its_seed_and_the_others_complete(tmp
 
 
 def test_kill_a_campaign_and_resume_it_to_the_uninterrupted_results(tmp_path):
-    spec_path = small(tmp_path, samples=12, duration=15.0)
+    # runs on the estimator (not the batch plant's fast path), so the campaign takes long
+    # enough to be killed in the middle
+    spec_path = small(tmp_path, samples=10, duration=10.0)
+    spec_path.write_text(spec_path.read_text().replace('estimation = "truth"', 'estimation = "ekf"'))
     spec = load_campaign(spec_path)
     uninterrupted = {r["run_id"]: r for r in run_campaign(spec, tmp_path / "full.csv", workers=2, chunk=2).rows}
     out = tmp_path / "killed"
@@ -115,14 +118,14 @@ def test_kill_a_campaign_and_resume_it_to_the_uninterrupted_results(tmp_path):
     deadline = time.monotonic() + 120
     try:
         while time.monotonic() < deadline:  # until part of it is done
-            if len(read_results(results)) >= 6:
+            if len(read_results(results)) >= 4:
                 break
             time.sleep(0.2)
         proc.kill()
     finally:
         proc.wait()
     partial = read_results(results)
-    assert 6 <= len(partial) < 24, len(partial)
+    assert 4 <= len(partial) < 20, len(partial)
     subprocess.run(cmd + ["--resume"], check=True, timeout=300, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     resumed = {r["run_id"]: r for r in read_results(results)}
     assert set(resumed) == set(uninterrupted)
