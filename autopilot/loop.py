@@ -209,7 +209,10 @@ def autopilot_params(
         ParamDef("FS_GCS_ENABLE", FS_SURFACE, 0, 4, integer=True, description="GCS heartbeat lost: 0 off, 1 warn, 2 disarm, 3 depth hold, 4 surface"),
         ParamDef("FS_GCS_TIMEOUT", 5.0, 0.5, 120.0, unit="s", description="GCS heartbeat timeout"),
         ParamDef("FS_EKF_ACTION", FS_SURFACE, 0, 4, integer=True, description="estimator unhealthy: 0 off, 1 warn, 2 disarm, 3 hold, 4 surface"),
-        ParamDef("ARMING_CHECK", 1, 0, 1, integer=True, description="1: refuse to arm on an unhealthy estimate"),
+        ParamDef("ARMING_CHECK", 1, 0, 1, integer=True, description="1: refuse to arm on an unhealthy estimate, a silent sensor or ESC, an active failsafe"),
+        ParamDef("FENCE_DEPTH_MAX", 100.0, 0.0, 11000.0, unit="m", description="deepest target a ground station may set"),
+        ParamDef("FENCE_BOX", 500.0, 1.0, 1e5, unit="m", description="targets within this many metres north and east of the origin"),
+        ParamDef("FENCE_ACTION", 0, 0, 1, integer=True, description="a target outside the fence: 0 refuse, 1 clamp to it"),
     ]
     return defs
 
@@ -317,6 +320,9 @@ class Autopilot:
                 return False, f"arming refused: no {', '.join(sorted(missing))} for {self.mode.name}"
             if self.last is not None and self.last.estimate is not None and self.last.estimate.health == Health.UNHEALTHY:
                 return False, "arming refused: estimator unhealthy"
+            active = self.failsafe_active()
+            if active:
+                return False, f"arming refused: failsafe {', '.join(active)} active"
         self.armed = True
         self._enter(self.mode, self._now())
         self._announce(self._now(), Severity.INFO, "Armed" + (" (forced)" if force else ""))
@@ -359,13 +365,35 @@ class Autopilot:
     def set_manual(self, manual: ManualInput) -> None:
         self.manual = manual.clipped()
 
+    def fence(self, position_ned_m: np.ndarray) -> tuple[np.ndarray | None, str]:
+        """A target against the fence (``FENCE_DEPTH_MAX``, ``FENCE_BOX``): the target to fly
+        (clamped when ``FENCE_ACTION`` = 1) or None, and why."""
+        p = np.array(position_ned_m, dtype=np.float64)
+        box, deepest = self.params["FENCE_BOX"], self.params["FENCE_DEPTH_MAX"]
+        outside = []
+        if abs(p[0]) > box or abs(p[1]) > box:
+            outside.append(f"more than {box:g} m from the origin")
+        if p[2] > deepest:
+            outside.append(f"deeper than {deepest:g} m")
+        if not outside:
+            return p, ""
+        if int(self.params["FENCE_ACTION"]) == 1:
+            p[0:2] = np.clip(p[0:2], -box, box)
+            p[2] = min(p[2], deepest)
+            return p, "clamped to the fence: " + ", ".join(outside)
+        return None, "target outside the fence: " + ", ".join(outside)
+
     def set_guided_target(self, position_ned_m: np.ndarray, yaw_rad: float | None = None) -> tuple[bool, str]:
-        """A GUIDED target (NED, m; heading rad or None to keep); only in GUIDED."""
+        """A GUIDED target (NED, m; heading rad or None to keep); only in GUIDED, and only
+        inside the fence (or clamped to it)."""
         p = np.asarray(position_ned_m, dtype=np.float64)
         if p.shape != (3,) or not np.all(np.isfinite(p)) or (yaw_rad is not None and not math.isfinite(yaw_rad)):
             return False, "guided target not finite"
         if self.mode != Mode.GUIDED:
             return False, "not in GUIDED"
+        p, fenced = self.fence(p)
+        if p is None:
+            return False, fenced
         target = self._reference_pose()
         target[0:3] = p
         target[3:5] = 0.0
@@ -373,7 +401,7 @@ class Autopilot:
             target[5] = yaw_rad
         self.guided_target = target
         self._mode_state.transit = self._plan(self._reference_pose(), target, self._now())
-        return True, "target set"
+        return True, fenced or "target set"
 
     def set_mission(self, waypoints: Sequence[Waypoint]) -> None:
         self.mission = tuple(waypoints)

@@ -171,7 +171,7 @@ def _cmd_pilot(args: argparse.Namespace) -> int:
     gcs = args.gcs or (links.gcs if links is not None and links.gcs else DEFAULT_PILOT_GCS)
     args.hil, args.gcs = hil, gcs
     pilot = Pilot(scenario, law, hil=hil, gcs=gcs, params_path=args.params, hil_tlog=args.hil_tlog, gcs_tlog=args.gcs_tlog, links=links,
-                  record_dir=args.record_dir)
+                  record_dir=args.record_dir, gcs_system_ids=tuple(args.gcs_sysid))
     install_signal_handlers(pilot)
     print(f"pilot: {scenario.name}, law {law}; HIL {args.hil}, GCS {args.gcs}", flush=True)
     try:
@@ -438,6 +438,8 @@ def build_parser() -> argparse.ArgumentParser:
     pilot.add_argument("--gcs", help=f"GCS link endpoint (default: the links file's, else {DEFAULT_PILOT_GCS}, where QGroundControl listens)")
     pilot.add_argument("--params", metavar="FILE", help="parameter file (.parm), loaded at start and written on every change")
     pilot.add_argument("--record", metavar="NPZ", help="write the autopilot's per-cycle outputs here at exit")
+    pilot.add_argument("--gcs-sysid", type=int, nargs="+", default=[255], metavar="ID",
+                       help="the ground stations' system ids allowed to command (default 255, QGroundControl's and MAVProxy's)")
     pilot.add_argument("--record-dir", metavar="DIR", help="flight recorder: every input and output, per link (tlogs, candump .log), for auvbridge replay")
     pilot.add_argument("--hil-tlog", metavar="FILE")
     pilot.add_argument("--gcs-tlog", metavar="FILE")

@@ -97,6 +97,7 @@ class Pilot:
         gcs_link=None,
         can_link=None,
         params_text: str | None = None,
+        gcs_system_ids: tuple[int, ...] = (255,),
     ):
         self.scenario = scenario
         self.clock = clock
@@ -128,7 +129,8 @@ class Pilot:
             params_text = self.params_path.read_text()
         if params_text:
             self._startup_problems = self.autopilot.params.load_text(params_text, source=str(self.params_path or "params"))
-        self.server = GroundStationServer(self.autopilot, self.origin, system_id=VEHICLE_SYSTEM_ID, store_params=self._store_params)
+        self.server = GroundStationServer(self.autopilot, self.origin, system_id=VEHICLE_SYSTEM_ID, store_params=self._store_params,
+                                          gcs_system_ids=gcs_system_ids)
         self.gcs = gcs_link
         if gcs and gcs_link is None:
             gcs_log = TlogWriter(gcs_tlog, time.time) if gcs_tlog else None
@@ -164,7 +166,7 @@ class Pilot:
             self.recorder = Recorder(record_dir, clock=clock)
             self.recorder.write_meta(
                 {"scenario": scenario.source, "law": law, "links": links.source if links is not None and links.source else "",
-                 "params": self.autopilot.params.to_text(), "started_unix_s": clock()}
+                 "params": self.autopilot.params.to_text(), "started_unix_s": clock(), "gcs_system_ids": list(gcs_system_ids)}
             )
         self.resent = 0
 
@@ -301,7 +303,13 @@ class Pilot:
 
     def on_gcs_message(self, msg, now: float) -> None:
         """One message from a ground station, received at ``now``."""
+        refused = self.server.counters.unauthorised
         self._send_gcs(self.server.handle(msg, now))
+        if self.server.counters.unauthorised > refused:
+            sender = msg.get_srcSystem()
+            n = self.server.refused_senders[sender]
+            if n == 1 or n % 1000 == 0:  # logged, not flooded
+                self.log(f"GCS link: ignored {msg.get_type()} from system {sender}, not a configured ground station ({n} so far)")
         # a command may have produced events (arming, modes): tell the operator now
         pending = self.autopilot._pending
         if pending:

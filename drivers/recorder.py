@@ -68,7 +68,7 @@ class Recorder:
     def write_meta(self, meta: dict) -> None:
         lines = ["# what the pilot was when this record began (read by auvbridge replay)"]
         for key, value in meta.items():
-            lines.append(f"{key} = {json.dumps(value)}")  # JSON strings are TOML basic strings
+            lines.append(f"{key} = {json.dumps(value)}")  # JSON strings, numbers and lists of them are TOML too
         (self.folder / FILES["meta"]).write_text("\n".join(lines) + "\n")
 
     def close(self) -> None:

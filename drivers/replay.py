@@ -186,6 +186,7 @@ def replay(path: str | Path, *, params_override: dict[str, float] | None = None)
     pilot = Pilot(
         scenario, meta["law"], hil=None, gcs=None, hil_link=hil, gcs_link=gcs, can_link=can_link,
         params_text=meta.get("params", ""), clock=lambda: now[0], links=links, log=events.append,
+        gcs_system_ids=tuple(meta.get("gcs_system_ids", [255])),
     )
     for name, value in (params_override or {}).items():
         pilot.autopilot.params.set(name, value)

@@ -76,6 +76,7 @@ class GcsCounters:
     guided_refused: int = 0
     manual_inputs: int = 0
     ignored: int = 0
+    unauthorised: int = 0  # messages from a system that is not a configured ground station
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
@@ -96,6 +97,7 @@ class GroundStationServer:
         system_id: int = 1,
         store_params: Callable[[str], None] | None = None,
         manual_timeout_s: float = 1.0,
+        gcs_system_ids: tuple[int, ...] = (255,),
     ):
         self.autopilot = autopilot
         self.origin = origin
@@ -103,6 +105,10 @@ class GroundStationServer:
         self.component_id = dialect.MAV_COMP_ID_AUTOPILOT1
         self.params = ParamServer(autopilot.params, system_id=system_id, store=store_params)
         self.missions = MissionServer(origin, system_id=system_id, component_id=self.component_id)
+        self.missions.validate = self._waypoint_outside
+        #: who may command: the ground stations' system ids (QGroundControl and MAVProxy are 255)
+        self.gcs_system_ids = frozenset(gcs_system_ids)
+        self.refused_senders: dict[int, int] = {}  # system id -> messages ignored
         self._mission_revision = self.missions.revision
         self.counters = GcsCounters()
         self.rates_hz = dict(DEFAULT_RATES_HZ)
@@ -123,9 +129,20 @@ class GroundStationServer:
         target = getattr(msg, "target_system", 0)
         return target in (0, self.system_id)
 
+    def _waypoint_outside(self, waypoint) -> str | None:
+        position, why = self.autopilot.fence(np.array(waypoint.position_ned_m))
+        return why if position is None else None
+
     def handle(self, msg, now_s: float) -> list:
-        """Replies to one message from a ground station."""
+        """Replies to one message from a ground station. Messages from a system that is not a
+        configured ground station are ignored and counted: they command nothing, and their
+        heartbeats do not keep the GCS failsafe away."""
         kind = msg.get_type()
+        sender = msg.get_srcSystem()
+        if sender not in self.gcs_system_ids:
+            self.refused_senders[sender] = self.refused_senders.get(sender, 0) + 1
+            self.counters.unauthorised += 1
+            return []
         if kind == "HEARTBEAT":
             if msg.type == dialect.MAV_TYPE_GCS:
                 self.counters.heartbeats += 1
@@ -251,7 +268,10 @@ class GroundStationServer:
             if position is None:
                 return self._with_reason(msg, msg.command, False, f"reposition: frame {msg.frame} unsupported")
             ok, why = self.autopilot.set_guided_target(position, None if not math.isfinite(msg.param4) else math.radians(msg.param4))
-            return self._with_reason(msg, msg.command, ok, why)
+            replies = self._with_reason(msg, msg.command, ok, why)
+            if ok and why.startswith("clamped"):
+                replies.append(statustext(dialect.MAV_SEVERITY_WARNING, why[:50]))
+            return replies
         self.counters.commands_unsupported += 1
         return [self._ack(msg, msg.command, False, "", dialect.MAV_RESULT_UNSUPPORTED)]
 

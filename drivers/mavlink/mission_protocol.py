@@ -231,6 +231,8 @@ class MissionServer:
         self.max_retries = _positive_int(max_retries, "max_retries", 0, 1_000)
         self.max_items = _positive_int(max_items, "max_items", 1, 65_535)
         self.counters = MissionCounters()
+        #: checks each waypoint (items 1..) against the vehicle's limits: why not, or None
+        self.validate = None
         self._items: tuple = ()
         self._waypoints: tuple[Waypoint, ...] = ()
         self._current_seq = 0
@@ -379,6 +381,9 @@ class MissionServer:
         try:
             item = msg if msg.get_type() == "MISSION_ITEM_INT" else _item_int_from_legacy(msg)
             waypoint = waypoint_from_item(item, self.origin)
+            reason = self.validate(waypoint) if (self.validate is not None and msg.seq > 0) else None
+            if reason:  # outside the vehicle's limits: the whole upload is refused, the old mission kept
+                raise MissionItemError(dialect.MAV_MISSION_DENIED, f"item {msg.seq}: {reason}")
         except MissionItemError as exc:
             self._upload = None
             return self._refuse(sender, exc.result, str(exc))

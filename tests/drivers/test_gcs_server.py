@@ -128,3 +128,66 @@ def test_esc_telemetry_goes_out_as_ardupilots_esc_telemetry_messages():
     assert list(first.voltage) == [1580] * 4 and list(first.current) == [0, 50, 100, 150]  # cV, cA
     assert list(first.temperature) == [21] * 4 and list(second.count) == [4, 5, 0, 0]
     assert esc_telemetry_messages({}) == []
+
+
+def _from(system_id: int, msg):
+    mav = dialect.MAVLink(None, srcSystem=system_id, srcComponent=190)
+    return dialect.MAVLink(None).parse_char(msg.pack(mav))
+
+
+def test_only_configured_ground_stations_may_command(server):
+    ap = server.autopilot
+    arm = dialect.MAVLink_command_long_message(1, 1, dialect.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+    assert server.handle(_from(77, arm), 0.0) == [] and not ap.armed
+    param = dialect.MAVLink_param_set_message(1, 1, b"WP_SPEED", 2.0, dialect.MAV_PARAM_TYPE_REAL32)
+    assert server.handle(_from(77, param), 0.0) == [] and ap.params["WP_SPEED"] == 0.5
+    mode = dialect.MAVLink_command_long_message(1, 1, dialect.MAV_CMD_DO_SET_MODE, 0, 1, 4, 0, 0, 0, 0, 0)
+    assert server.handle(_from(77, mode), 0.0) == [] and ap.mode == Mode.MANUAL
+    count = dialect.MAVLink_mission_count_message(1, 1, 3, 0)
+    assert server.handle(_from(77, count), 0.0) == []
+    # a stranger's heartbeat does not keep the GCS failsafe away
+    hb = dialect.MAVLink_heartbeat_message(dialect.MAV_TYPE_GCS, 8, 0, 0, 0, 3)
+    server.handle(_from(77, hb), 5.0)
+    assert ap._gcs_last_heartbeat is None
+    assert server.counters.unauthorised == 5 and server.refused_senders == {77: 5}
+    # the configured one may
+    (ack,) = server.handle(_from(255, mode), 0.0)
+    assert ack.result == dialect.MAV_RESULT_ACCEPTED and ap.mode == Mode.GUIDED
+
+
+def test_targets_outside_the_fence_are_refused_or_clamped(server):
+    ap = server.autopilot
+    assert ap.set_mode(Mode.GUIDED)[0]
+    ap.params.set("FENCE_DEPTH_MAX", 20.0)
+    ap.params.set("FENCE_BOX", 50.0)
+    deep = dialect.MAVLink_set_position_target_local_ned_message(0, 1, 1, dialect.MAV_FRAME_LOCAL_NED, 0b110111111000, 10, 0, 30, 0, 0, 0, 0, 0, 0, 0, 0)
+    (warning,) = server.handle(_from(255, deep), 0.0)
+    assert "fence" in warning.text and ap.guided_target is None
+    ap.params.set("FENCE_ACTION", 1)
+    server.handle(_from(255, deep), 0.0)
+    np.testing.assert_allclose(ap.guided_target[0:3], [10.0, 0.0, 20.0])
+    ap.params.set("FENCE_ACTION", 0)
+    origin = server.origin
+    lat, lon = origin.to_global(500.0, 0.0)
+    far = dialect.MAVLink_command_int_message(1, 1, dialect.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, dialect.MAV_CMD_DO_REPOSITION, 0, 0,
+                                              -1, 0, 0, float("nan"), int(lat * 1e7), int(lon * 1e7), -2.0)
+    ack, text = server.handle(_from(255, far), 0.0)
+    assert ack.result == dialect.MAV_RESULT_DENIED and "fence" in text.text
+    # a mission with a waypoint outside is refused whole, the old one kept
+    items = [(origin.lat_deg, origin.lon_deg, 0.0), origin.to_global(5.0, 0.0) + (-2.0,), origin.to_global(900.0, 0.0) + (-2.0,)]
+    replies = server.handle(_from(255, dialect.MAVLink_mission_count_message(1, 1, len(items), 0)), 0.0)
+    for seq, (la, lo, alt) in enumerate(items):
+        item = dialect.MAVLink_mission_item_int_message(1, 1, seq, dialect.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, dialect.MAV_CMD_NAV_WAYPOINT,
+                                                        0, 1, 0, 0, 0, float("nan"), int(la * 1e7), int(lo * 1e7), alt, 0)
+        replies = server.handle(_from(255, item), 0.0)
+    acks = [r for r in replies if r.get_type() == "MISSION_ACK"]
+    assert acks and acks[0].type == dialect.MAV_MISSION_DENIED and ap.mission == ()
+
+
+def test_no_arming_while_a_failsafe_is_active(server):
+    ap = server.autopilot
+    ap.failsafes["gcs"].active = True
+    ok, why = ap.arm()
+    assert not ok and "failsafe gcs active" in why
+    ap.failsafes["gcs"].active = False
+    assert ap.arm()[0]
