@@ -170,8 +170,14 @@ def _cmd_pilot(args: argparse.Namespace) -> int:
     hil = args.hil or (links.hil if links is not None and links.hil else DEFAULT_PILOT_HIL)
     gcs = args.gcs or (links.gcs if links is not None and links.gcs else DEFAULT_PILOT_GCS)
     args.hil, args.gcs = hil, gcs
+    signing = None
+    if args.signing_key:
+        from drivers.mavlink.signing import SigningConfig, load_key
+
+        stamp = Path(args.signing_timestamp or f"{args.signing_key}.timestamp")
+        signing = SigningConfig(load_key(args.signing_key), link_id=args.signing_link_id, allow_unsigned=args.allow_unsigned, timestamp_path=stamp)
     pilot = Pilot(scenario, law, hil=hil, gcs=gcs, params_path=args.params, hil_tlog=args.hil_tlog, gcs_tlog=args.gcs_tlog, links=links,
-                  record_dir=args.record_dir, gcs_system_ids=tuple(args.gcs_sysid))
+                  record_dir=args.record_dir, gcs_system_ids=tuple(args.gcs_sysid), signing=signing)
     install_signal_handlers(pilot)
     print(f"pilot: {scenario.name}, law {law}; HIL {args.hil}, GCS {args.gcs}", flush=True)
     try:
@@ -440,6 +446,10 @@ def build_parser() -> argparse.ArgumentParser:
     pilot.add_argument("--record", metavar="NPZ", help="write the autopilot's per-cycle outputs here at exit")
     pilot.add_argument("--gcs-sysid", type=int, nargs="+", default=[255], metavar="ID",
                        help="the ground stations' system ids allowed to command (default 255, QGroundControl's and MAVProxy's)")
+    pilot.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing on the GCS link: a key file (32 bytes, 64 hex digits, or a passphrase as MAVProxy's `signing setup`)")
+    pilot.add_argument("--signing-link-id", type=int, default=0, help="our signing link id (default 0)")
+    pilot.add_argument("--allow-unsigned", action="store_true", help="with --signing-key: accept unsigned packets too (counted)")
+    pilot.add_argument("--signing-timestamp", metavar="FILE", help="where the signing timestamp survives restarts (default: KEY.timestamp)")
     pilot.add_argument("--record-dir", metavar="DIR", help="flight recorder: every input and output, per link (tlogs, candump .log), for auvbridge replay")
     pilot.add_argument("--hil-tlog", metavar="FILE")
     pilot.add_argument("--gcs-tlog", metavar="FILE")

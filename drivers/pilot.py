@@ -98,6 +98,7 @@ class Pilot:
         can_link=None,
         params_text: str | None = None,
         gcs_system_ids: tuple[int, ...] = (255,),
+        signing=None,
     ):
         self.scenario = scenario
         self.clock = clock
@@ -135,6 +136,12 @@ class Pilot:
         if gcs and gcs_link is None:
             gcs_log = TlogWriter(gcs_tlog, time.time) if gcs_tlog else None
             self.gcs = UdpLink(gcs, system_id=VEHICLE_SYSTEM_ID, component_id=dialect.MAV_COMP_ID_AUTOPILOT1, tlog=gcs_log)
+        self.signing = signing
+        self._signing_saved_at = -1e9
+        if signing is not None and self.gcs is not None:
+            from drivers.mavlink.signing import sign_link
+
+            sign_link(self.gcs, signing, clock=clock)
         self.record = _Record(self.autopilot.actuation.layout.n)
         self.esc = None
         self.can_thrusters = links is not None and links.thrusters == "can"
@@ -330,6 +337,11 @@ class Pilot:
                 # before the first frame, tell the plant whether we are armed (it waits for it)
                 self._hil_beat_at = now
                 self._send_hil(self.server.heartbeat())
+        if self.signing is not None and self.gcs is not None and now - self._signing_saved_at >= 5.0:
+            from drivers.mavlink.signing import save_timestamp
+
+            save_timestamp(self.gcs.mav, self.signing)
+            self._signing_saved_at = now
         if self.gcs is not None:
             if self.cycles and self.cycles % 100 == 0:
                 self.server.load_permille = int(1000 * np.median(self.cycle_s[-100:]) / self.scenario.step_s)
@@ -384,12 +396,18 @@ class Pilot:
         if self.gcs is not None:
             out |= {"gcs_link": self.gcs.counters.as_dict(), "gcs_parser": self.gcs.parser.counters.as_dict(), "gcs": self.server.counters.as_dict(),
                     "params": self.server.params.counters.as_dict(), "missions": self.server.missions.counters.as_dict()}
+        if self.signing is not None and self.gcs is not None:
+            out["signing"] = self.gcs.mav.signing_counters.as_dict()
         if self.esc is not None:
             out |= {"can_bus": self.esc.link.counters.as_dict(), "dronecan": self.esc.node.counters.as_dict(),
                     "escs": {"commands_sent": self.esc.commands_sent, "unknown_nodes": self.esc.unknown_nodes}}
         return out
 
     def close(self) -> None:
+        if self.signing is not None and self.gcs is not None:
+            from drivers.mavlink.signing import save_timestamp
+
+            save_timestamp(self.gcs.mav, self.signing)
         if self.recorder is not None:
             self.recorder.close()
         self.hil.close()

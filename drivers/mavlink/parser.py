@@ -5,12 +5,20 @@ packet for the next call, so a truncated datagram would swallow the start of the
 (and lose that packet too). :class:`DatagramParser` parses each datagram on its own: what
 is left over at its end is counted as ``truncated`` and dropped. Bad CRCs, bad prefixes and undecodable payloads
 are counted as ``bad``, message ids the dialect lacks as ``unknown``; nothing raises.
+
+Each good packet's 8-bit sequence number is followed per sender (system, component): a
+jump forward by ``n`` (modulo 256, less than 128) counts ``n - 1`` packets as ``seq_lost``;
+the same number again, or one up to 128 behind the newest, counts as ``seq_dup`` (a
+duplicate, or a late packet that the jump before it has already counted as lost; UDP on one
+host does not reorder). A sender that restarts its numbering looks like packets from the past:
+after :data:`RESYNC_AFTER` such packets in a row its newest number is taken as the new
+start. Each sender's first packet starts its count.
 """
 
 from __future__ import annotations
 
 import struct
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from drivers.mavlink.protocol import dialect
 
@@ -23,9 +31,29 @@ class ParserCounters:
     unknown: int = 0
     truncated: int = 0
     mavlink1: int = 0
+    seq_lost: int = 0  # all senders' gaps in the sequence numbers (see SenderSequence)
+    seq_dup: int = 0  # all senders' duplicate and out-of-order packets
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
+
+
+#: packets from the past in a row after which a sender is taken to have restarted its numbering
+RESYNC_AFTER = 3
+
+
+@dataclass
+class SenderSequence:
+    """One sender's sequence numbers: its newest, and what was lost or repeated."""
+
+    last_seq: int
+    packets: int = 1
+    lost: int = 0
+    dup: int = 0
+    _behind: int = field(default=0, repr=False)
+
+    def as_dict(self) -> dict[str, int]:
+        return {"packets": self.packets, "lost": self.lost, "dup": self.dup}
 
 
 class DatagramParser:
@@ -36,11 +64,17 @@ class DatagramParser:
         self._mav = dialect.MAVLink(None)
         self._mav.robust_parsing = True  # bad packets come back as MAVLink_bad_data, counted
         self.counters = ParserCounters()
+        #: (system id, component id) → its sequence accounting; at most 256 × 256 entries
+        self.senders: dict[tuple[int, int], SenderSequence] = {}
 
     @property
     def mav(self):
         """The pymavlink protocol object (its signing state lives here)."""
         return self._mav
+
+    def use_protocol(self, mav) -> None:
+        """Parse with ``mav`` from now on (a signing protocol object, :mod:`drivers.mavlink.signing`)."""
+        self._mav = mav
 
     def parse(self, datagram: bytes) -> list:
         """The good messages in one datagram, in order."""
@@ -62,6 +96,7 @@ class DatagramParser:
             if bytes(msg.get_msgbuf()[:1]) == b"\xfe":  # MAVLink 1 magic (MAVLink 2 is 0xfd)
                 c.mavlink1 += 1
             c.packets += 1
+            self._count_sequence(msg)
             out.append(msg)
         self._drop_leftover()
         return out
@@ -83,7 +118,30 @@ class DatagramParser:
         if packet[:1] == b"\xfe":
             c.mavlink1 += 1
         c.packets += 1
+        self._count_sequence(msg)
         return msg
+
+    def _count_sequence(self, msg) -> None:
+        key = (msg.get_srcSystem(), msg.get_srcComponent())
+        seq = msg.get_seq()
+        sender = self.senders.get(key)
+        if sender is None:
+            self.senders[key] = SenderSequence(seq)
+            return
+        sender.packets += 1
+        ahead = (seq - sender.last_seq) % 256
+        if 0 < ahead < 128:
+            sender.lost += ahead - 1
+            self.counters.seq_lost += ahead - 1
+            sender.last_seq = seq
+            sender._behind = 0
+            return
+        sender.dup += 1
+        self.counters.seq_dup += 1
+        sender._behind += 1
+        if sender._behind >= RESYNC_AFTER:
+            sender.last_seq = seq
+            sender._behind = 0
 
     def _drop_leftover(self) -> None:
         mav = self._mav
