@@ -35,6 +35,8 @@ from sitl.scenario import Scenario
 from sitl.vehicle_sim import build_autopilot
 
 VEHICLE_SYSTEM_ID = 1
+#: no sensor frame for this long (wall clock) once they flowed: the plant is gone, say so
+HIL_SILENT_S = 1.0
 #: the HIL_SENSOR fields, dated by their sensors' delays
 HIL_SENSOR_KINDS = ("pressure", "gyro", "imu")
 
@@ -155,6 +157,8 @@ class Pilot:
                 self.autopilot.arming_checks.append(self.esc.arming_check)
                 self.server.esc_telemetry = lambda: self.esc.telemetry
         self._hil_beat_at = -1e9
+        self._last_frame_at = -1e9
+        self._hil_silent = False
         self._esc_check_at = -1e9
         self._silent_escs: set[int] = set(self.esc.esc_ids) if self.esc is not None else set()
         self._escs_seen = False
@@ -266,6 +270,7 @@ class Pilot:
         started = time.perf_counter()
         self._t_control = tick
         self.server.check_timeouts(now)
+        self._last_frame_at = now
         out = self.autopilot.cycle(tick, link_t=now)
         if self.can_thrusters:  # thrusters on CAN: the HIL message then only closes the step
             self.esc.command(self.cycles, out.commands.raw_command)
@@ -327,7 +332,19 @@ class Pilot:
 
     def housekeeping(self, now: float) -> None:
         """What the pilot does on its own between messages: telemetry, the ESC watch, the
-        pre-start heartbeat to the plant. It sends, and changes nothing a cycle reads."""
+        pre-start heartbeat to the plant, the HIL watch. It sends, and changes nothing a
+        cycle reads."""
+        if self.cycles:
+            silent = now - self._last_frame_at
+            if silent > HIL_SILENT_S and not self._hil_silent:
+                self._hil_silent = True
+                text = f"HIL link silent {silent:.1f} s: no sensor frames"
+                self.log(f"pilot: {text}")
+                self._send_gcs([statustext(dialect.MAV_SEVERITY_CRITICAL, text)])
+            elif silent <= HIL_SILENT_S and self._hil_silent:
+                self._hil_silent = False
+                self.log("pilot: HIL link back")
+                self._send_gcs([statustext(dialect.MAV_SEVERITY_NOTICE, "HIL link back")])
         if self.esc is not None:
             self.esc.housekeeping(now)
             if self.can_thrusters and now - self._esc_check_at >= 0.5:

@@ -114,6 +114,7 @@ class Simulator:
         self.pwm = np.empty((n, layout.n))
         self.armed = np.zeros(n, dtype=bool)
         self.k = 0
+        self._commands_lost = False
         self.can = None
         self.can_sensors = None
         if links is not None and links.thrusters == "can":
@@ -236,7 +237,12 @@ class Simulator:
                 self._apply(self.can.escs.pwm_us(t), True)
                 self.can.publish(self.vehicle.bank.thrust_n, t, t)
                 continue
-            if command is None or clock() - command_at > actuator_timeout_s:
+            lost = command is None or clock() - command_at > actuator_timeout_s
+            if lost != self._commands_lost and command is not None:
+                self._commands_lost = lost
+                print(f"sim: {'no actuator commands for ' + format(actuator_timeout_s, 'g') + ' s: thrusters to neutral' if lost else 'actuator commands back'} "
+                      f"(t = {self.vehicle.t:.2f} s)", flush=True)
+            if lost:
                 self.counters.neutral_steps += 1
                 self._apply(self.neutral.copy(), False)
             else:

@@ -74,6 +74,11 @@ SAMPLE_KIND = {
 }
 
 
+#: a sample may be stamped at most this far ahead of the newest time the filter has seen (s):
+#: sensors run a little ahead of the loop's clock, not by more
+MAX_FUTURE_S = 1.0
+
+
 class EstimatorError(AuvbridgeError, ValueError):
     """A call the filter cannot honour (time going backwards, a wrench that is not finite)."""
 
@@ -94,6 +99,7 @@ class SensorCounters:
     gated: int = 0
     invalid: int = 0
     late: int = 0
+    future: int = 0
     unused: int = 0
     stale: bool = False
     last_t: float = -math.inf  # newest measurement time accepted into the queue
@@ -101,7 +107,7 @@ class SensorCounters:
 
     def as_dict(self) -> dict[str, object]:
         return {"fused": self.fused, "gated": self.gated, "invalid": self.invalid, "late": self.late,
-                "unused": self.unused, "stale": self.stale}
+                "future": self.future, "unused": self.unused, "stale": self.stale}
 
 
 @dataclass(frozen=True)
@@ -234,7 +240,7 @@ class NavigationFilter:
         self._seq += 1
         return "queued"
 
-    def _accept(self, sample: Sample, arrived_t: float | None = None) -> np.ndarray | str:
+    def _accept(self, sample: Sample, arrived_t: float | None = None, *, live: bool = True) -> np.ndarray | str:
         """The sample's measurement vector, or why it is refused (counted)."""
         kind = SAMPLE_KIND.get(type(sample))
         spec = self.config.by_name.get(getattr(sample, "sensor", None))
@@ -249,6 +255,9 @@ class NavigationFilter:
         if t < self._t or t <= counters.last_t:
             counters.late += 1
             return "late"
+        if live and t > max(self._newest, self._t) + MAX_FUTURE_S:
+            counters.future += 1  # stamped ahead of the filter's clock: a bad clock, or a forgery
+            return "future"
         if kind == "imu":
             counters.unused += 1
             counters.last_t = t
@@ -268,7 +277,7 @@ class NavigationFilter:
         """Predict to the sample's time and fuse it now, without the fusion delay (replay of a
         time-ordered log, benchmarks). Returns what :meth:`push` refuses with, or "fused" /
         "gated"."""
-        z = self._accept(sample)
+        z = self._accept(sample, live=False)  # a time-ordered log: its clock is the samples'
         if isinstance(z, str):
             return z
         counters = self.counters[sample.sensor]

@@ -141,6 +141,7 @@ class DecoderCounters:
     ignored: int = 0
     invalid: int = 0
     out_of_order: int = 0
+    future: int = 0
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
@@ -158,6 +159,7 @@ class FrameDecoder:
     delays_s: dict[str, float] = field(default_factory=dict)
     counters: DecoderCounters = field(default_factory=DecoderCounters)
     last_tick_usec: int = -1
+    max_tick_jump_usec: int = 1_000_000  # a frame more than this after the last is refused
 
     def _stamp(self, kind: str, t_usec: int) -> float:
         return (t_usec - int(round(self.delays_s.get(kind, 0.0) * 1e6))) / 1e6
@@ -170,6 +172,9 @@ class FrameDecoder:
         if kind == "HIL_SENSOR":
             if msg.time_usec <= self.last_tick_usec:
                 c.out_of_order += 1
+                return [], None
+            if self.last_tick_usec >= 0 and msg.time_usec - self.last_tick_usec > self.max_tick_jump_usec:
+                c.future += 1  # the plant's clock does not leap: a corrupt or forged stamp
                 return [], None
             self.last_tick_usec = msg.time_usec
             fields = msg.fields_updated

@@ -519,7 +519,7 @@ def test_health_ok_when_fresh_and_report_counts_per_sensor():
     rep = f.report()
     assert set(rep) == {"pressure", "ahrs", "gyro", "dvl", "usbl"}
     for name, row in rep.items():
-        assert set(row) == {"fused", "gated", "invalid", "late", "unused", "stale"}
+        assert set(row) == {"fused", "gated", "invalid", "late", "future", "unused", "stale"}
         assert row["stale"] is False
         # every sample measured up to the horizon (4.69 s) was fused (none gated at rest)
         n = sum(1 for k in range(500) if k % EVERY[name] == 0 and k * DT <= f.t + 1e-9)
@@ -728,3 +728,15 @@ def test_good_estimator_config_is_read_in_si():
     assert cfg.water_density_kg_m3 == 997.0 and cfg.fusion_delay_s == 0.5
     # the default set when no sensors are given
     assert [s.name for s in estimator_config_from_table({}).sensors] == ["pressure", "ahrs", "gyro", "dvl", "usbl"]
+
+
+def test_samples_stamped_far_ahead_of_the_filter_clock_are_refused_as_future():
+    """A sample from a clock far ahead (corrupt, forged) would make the filter predict hours
+    ahead and stall the loop: refused and counted, and the filter goes on."""
+    f = make_filter()
+    f.advance(1.0)
+    assert f.push(PressureSample(1.0 + 3600.0, 101325.0 + 1025.0 * 9.80665 * 2.0)) == "future"
+    assert f.push(PressureSample(1.5, 101325.0 + 1025.0 * 9.80665 * 2.0)) == "queued"  # half a second ahead is fine
+    assert f.counters["pressure"].future == 1
+    est = f.advance(2.0)
+    assert est.t == 2.0
