@@ -277,7 +277,7 @@ class Autopilot:
         self.mission_current = 0  # index into self.mission of the waypoint being flown
         self._mode_state = _ModeState()
         self._codec_memory = actuation.codec.initial_memory() if actuation is not None else None
-        self.failsafes: dict[str, _Failsafe] = {"gcs": _Failsafe(), "ekf": _Failsafe(), "sensors": _Failsafe()}
+        self.failsafes: dict[str, _Failsafe] = {"gcs": _Failsafe(), "ekf": _Failsafe(), "sensors": _Failsafe(), "watchdog": _Failsafe()}
         self._gcs_last_heartbeat: float | None = None
         self._pending: list[Event] = []
         self._reached: list[int] = []
@@ -408,6 +408,14 @@ class Autopilot:
         self.mission_current = 0
         if self.mode == Mode.AUTO and self._auto_source() == AUTO_MISSION:
             self._enter(Mode.AUTO, self._now())
+
+    def watchdog_tripped(self, stalled_s: float) -> None:
+        """The control loop stood still for ``stalled_s`` while armed (the watchdog has sent
+        neutral commands meanwhile): disarm, latch and say so. The operator re-arms."""
+        failsafe = self.failsafes["watchdog"]
+        failsafe.active = True
+        self.armed = False
+        self._announce(self._now(), Severity.CRITICAL, f"Failsafe watchdog: control loop stalled {stalled_s:.2f} s: disarmed")
 
     def gcs_heartbeat(self, link_t: float) -> None:
         """A heartbeat from the ground station arrived at ``link_t`` (link clock, s)."""

@@ -18,6 +18,7 @@ from __future__ import annotations
 import os
 import select
 import signal
+import threading
 import time
 from pathlib import Path
 
@@ -26,6 +27,7 @@ import numpy as np
 from autopilot.loop import Autopilot, Mode
 from drivers.mavlink.frames import FrameDecoder
 from drivers.mavlink.gcs import GroundStationServer, statustext
+from drivers.can.dronecan_codec import raw_command
 from drivers.mavlink.hil import Origin, hil_actuator_controls
 from drivers.mavlink.link import UdpLink
 from drivers.mavlink.protocol import dialect
@@ -78,6 +80,60 @@ def sensor_delays(scenario: Scenario) -> dict[str, float]:
     """The HIL_SENSOR fields' delays by kind: the scenario's sensor latencies (on a real
     vehicle, the measured ones)."""
     return {s.kind: s.latency_s for s in scenario.estimation.sensors if s.kind in HIL_SENSOR_KINDS}
+
+
+def warm_up(scenario: Scenario, law: str) -> None:
+    """Run a throwaway copy of the pipeline for a few cycles, so that numba's first-call
+    compilation (seconds on a fresh machine) happens before anyone can arm, not in the first
+    armed cycle, where the watchdog would rightly call it a stall."""
+    from sitl.vehicle_sim import SimulatedVehicle
+
+    vehicle = SimulatedVehicle(scenario)
+    autopilot = build_autopilot(scenario, law)
+    for _ in range(3):
+        t = vehicle.t
+        autopilot.push(vehicle.sense(), t)
+        out = autopilot.cycle(t)
+        vehicle.advance(vehicle.actuate(pwm_wire_us=out.commands.pwm_us))
+
+
+class LoopWatchdog(threading.Thread):
+    """Watches the pilot's loop from a thread of its own. If the loop stands still for
+    ``timeout_s`` while armed (a computation gone long, a blocked call), it sends neutral
+    thruster commands itself, on its own protocol object, and tells the loop on its return,
+    which disarms and latches the watchdog failsafe."""
+
+    def __init__(self, pilot: "Pilot", *, timeout_s: float = 0.5, period_s: float = 0.05):
+        super().__init__(name="auvbridge-watchdog", daemon=True)
+        self.pilot = pilot
+        self.timeout_s = timeout_s
+        self.period_s = period_s
+        self.tripped_at: float | None = None
+        self.neutral_sent = 0
+        self._halt = threading.Event()
+        self._mav = dialect.MAVLink(None, srcSystem=VEHICLE_SYSTEM_ID, srcComponent=dialect.MAV_COMP_ID_AUTOPILOT1)
+
+    def run(self) -> None:
+        while not self._halt.wait(self.period_s):
+            self.check(time.monotonic())
+
+    def check(self, now: float) -> None:
+        pilot = self.pilot
+        if not pilot.autopilot.armed or now - pilot.loop_alive_at <= self.timeout_s:
+            return
+        if self.tripped_at is None:
+            self.tripped_at = now
+        n = pilot.autopilot.actuation.layout.n
+        # not a lockstep answer (a lockstep plant waits for the loop's own), a command to hold neutral
+        packet = hil_actuator_controls(pilot._t_control, np.zeros(n), armed=False, lockstep=False).pack(self._mav)
+        self._mav.seq = (self._mav.seq + 1) % 256
+        pilot.hil.send_bytes(packet)
+        if pilot.esc is not None and pilot.can_thrusters:
+            pilot.esc.link.send(pilot.esc.watchdog_node.encode(raw_command(np.zeros(n))))
+        self.neutral_sent += 1
+
+    def stop(self) -> None:
+        self._halt.set()
 
 
 class Pilot:
@@ -170,6 +226,10 @@ class Pilot:
         self._pending: list = []
         self.spin_s = 0.002
         self._spin_until = 0.0
+        self.loop_alive_at = time.monotonic()
+        self.watchdog = LoopWatchdog(self)
+        if hil_link is None:  # a live pilot: compile the pipeline now, not in its first armed cycle
+            warm_up(scenario, law)
         self.recorder = None
         if record_dir is not None:
             from drivers.recorder import Recorder
@@ -330,6 +390,19 @@ class Pilot:
                 self.log(f"[{e.t:9.3f}] {e.severity.name}: {e.text}")
             pending.clear()
 
+    def alive(self) -> None:
+        """The loop is turning: tell the watchdog, and hear from it if it had to step in."""
+        self.loop_alive_at = time.monotonic()
+        tripped = self.watchdog.tripped_at
+        if tripped is not None:
+            self.watchdog.tripped_at = None
+            self.autopilot.watchdog_tripped(self.loop_alive_at - tripped + self.watchdog.timeout_s)
+            pending = self.autopilot._pending
+            self._send_gcs([statustext(int(e.severity), e.text) for e in pending])
+            for e in pending:
+                self.log(f"[{e.t:9.3f}] {e.severity.name}: {e.text}")
+            pending.clear()
+
     def housekeeping(self, now: float) -> None:
         """What the pilot does on its own between messages: telemetry, the ESC watch, the
         pre-start heartbeat to the plant, the HIL watch. It sends, and changes nothing a
@@ -372,7 +445,10 @@ class Pilot:
             self._send_gcs([statustext(dialect.MAV_SEVERITY_WARNING, problem[-50:])])
             self.log(f"params: {problem}")
         sockets = [self.hil.sock] + ([self.gcs.sock] if self.gcs is not None else [])
+        self.alive()
+        self.watchdog.start()
         while not self._stop:
+            self.alive()
             now = self.clock()
             if ends is not None and now >= ends:
                 break
@@ -421,6 +497,7 @@ class Pilot:
         return out
 
     def close(self) -> None:
+        self.watchdog.stop()
         if self.signing is not None and self.gcs is not None:
             from drivers.mavlink.signing import save_timestamp
 

@@ -25,7 +25,7 @@ import numpy as np
 from autopilot.errors import AuvbridgeError
 from autopilot.timebase import usec
 from drivers.mavlink.frames import AHRS_COMPONENT, FrameEncoder
-from drivers.mavlink.hil import Origin, actuator_command
+from drivers.mavlink.hil import LOCKSTEP_FLAG, Origin, actuator_command
 from drivers.mavlink.link import UdpLink
 from drivers.mavlink.protocol import dialect
 from drivers.mavlink.tlog import TlogWriter
@@ -193,8 +193,8 @@ class Simulator:
                 for msg in self.link.recv(resend_s, spin_s=spin_s):
                     if msg.get_type() != "HIL_ACTUATOR_CONTROLS":
                         continue
-                    if msg.time_usec != frame_usec:
-                        self.counters.stale_commands += 1  # an answer to an older frame
+                    if msg.time_usec != frame_usec or not msg.flags & LOCKSTEP_FLAG:
+                        self.counters.stale_commands += 1  # an answer to an older frame, or not an answer
                         continue
                     command = actuator_command(msg)
                 if command is None:

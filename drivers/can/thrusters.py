@@ -56,6 +56,7 @@ class PilotEscLink:
     def __post_init__(self) -> None:
         self.link = self.link or CanLink(self.links.can)
         self.node = DroneCanNode(self.links.can.node_id)
+        self.watchdog_node = DroneCanNode(self.links.can.node_id)  # the watchdog's own transfer ids
         self.esc_ids = self.links.esc_ids(self.n_thrusters)
         self.every = command_every(self.links, self.step_s)
         self.heard: dict[int, float] = {}

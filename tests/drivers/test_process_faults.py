@@ -61,3 +61,37 @@ def test_the_pilot_killed_the_plant_stops_the_thrusters_within_its_timeout():
         gcs.close()
     line = next((l for l in out.splitlines() if "no actuator commands for 0.5 s" in l), None)
     assert line is not None, out[-500:]
+
+
+def test_a_stalled_control_loop_is_caught_by_the_watchdog(tmp_path):
+    """The loop stands still for 2 s while armed: the watchdog sends neutral commands itself
+    (within its 0.5 s and one period), and when the loop turns again it disarms, latches and
+    says so."""
+    from drivers.pilot import Pilot
+    from drivers.replay import OfflineLink
+    from autopilot.loop import Mode
+    from sitl.scenario import load_scenario
+
+    hil = OfflineLink()
+    pilot = Pilot(load_scenario("seed-path1-t200"), "computed-torque", hil=None, gcs=None, hil_link=hil, gcs_link=OfflineLink(), log=lambda *_: None)
+    pilot.autopilot.set_mode(Mode.MANUAL)
+    assert pilot.autopilot.arm()[0]
+    pilot.alive()
+    stalled_at = time.monotonic()
+    pilot.watchdog.start()
+    try:
+        deadline = stalled_at + 3.0
+        while not hil.sent and time.monotonic() < deadline:  # the loop "stalls": nobody calls alive()
+            time.sleep(0.01)
+        first_neutral = time.monotonic() - stalled_at
+        time.sleep(max(0.0, 2.0 - (time.monotonic() - stalled_at)))
+        pilot.alive()  # the loop turns again
+    finally:
+        pilot.watchdog.stop()
+    assert hil.sent, "the watchdog sent nothing"
+    assert 0.5 <= first_neutral <= 0.5 + 0.05 + 0.05  # its timeout, its period, and the scheduler
+    msg = dialect.MAVLink(None).parse_char(hil.sent[0])
+    assert msg.get_type() == "HIL_ACTUATOR_CONTROLS" and not msg.mode & dialect.MAV_MODE_FLAG_SAFETY_ARMED and max(map(abs, msg.controls)) == 0.0
+    assert len(hil.sent) >= 25  # it kept the thrusters neutral through the stall (every 50 ms)
+    assert not pilot.autopilot.armed and pilot.autopilot.failsafe_active() == ["watchdog"]
+    assert any("Failsafe watchdog: control loop stalled" in e.text for e in pilot.autopilot.events)
