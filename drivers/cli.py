@@ -177,7 +177,7 @@ def _cmd_pilot(args: argparse.Namespace) -> int:
         stamp = Path(args.signing_timestamp or f"{args.signing_key}.timestamp")
         signing = SigningConfig(load_key(args.signing_key), link_id=args.signing_link_id, allow_unsigned=args.allow_unsigned, timestamp_path=stamp)
     pilot = Pilot(scenario, law, hil=hil, gcs=gcs, params_path=args.params, hil_tlog=args.hil_tlog, gcs_tlog=args.gcs_tlog, links=links,
-                  record_dir=args.record_dir, gcs_system_ids=tuple(args.gcs_sysid), signing=signing)
+                  record_dir=args.record_dir, gcs_system_ids=tuple(args.gcs_sysid), signing=signing, keep_record=bool(args.record))
     install_signal_handlers(pilot)
     print(f"pilot: {scenario.name}, law {law}; HIL {args.hil}, GCS {args.gcs}", flush=True)
     try:

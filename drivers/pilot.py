@@ -15,6 +15,8 @@ What the autopilot did each period goes to an ``.npz`` record at exit.
 
 from __future__ import annotations
 
+import collections
+import itertools
 import os
 import select
 import signal
@@ -157,6 +159,7 @@ class Pilot:
         params_text: str | None = None,
         gcs_system_ids: tuple[int, ...] = (255,),
         signing=None,
+        keep_record: bool = True,
     ):
         self.scenario = scenario
         self.clock = clock
@@ -201,6 +204,9 @@ class Pilot:
 
             sign_link(self.gcs, signing, clock=clock)
         self.record = _Record(self.autopilot.actuation.layout.n)
+        #: keep every period's outputs in memory for save() (a run's report, a replay); off on a
+        #: vehicle that flies for hours (the flight recorder keeps everything on disk instead)
+        self.keep_record = keep_record
         self.esc = None
         self.can_thrusters = links is not None and links.thrusters == "can"
         self._can_sensor_msgs: list = []
@@ -219,7 +225,7 @@ class Pilot:
         self._silent_escs: set[int] = set(self.esc.esc_ids) if self.esc is not None else set()
         self._escs_seen = False
         self.cycles = 0
-        self.cycle_s: list[float] = []
+        self.cycle_s: collections.deque[float] = collections.deque(maxlen=100_000)  # the newest, for statistics
         self._stop = False
         self._mission_index = -1
         self._last_actuator: bytes | None = None
@@ -337,7 +343,8 @@ class Pilot:
         self._last_actuator = self._send_hil(hil_actuator_controls(tick, out.commands.normalised, armed=out.armed, lockstep=True))
         self.cycle_s.append(time.perf_counter() - started)
         self.cycles += 1
-        self.record.add(out)
+        if self.keep_record:
+            self.record.add(out)
         replies = self.server.on_cycle(out)
         if self.autopilot.mission and self.autopilot.mission_current != self._mission_index:
             self._mission_index = self.autopilot.mission_current
@@ -434,7 +441,7 @@ class Pilot:
             self._signing_saved_at = now
         if self.gcs is not None:
             if self.cycles and self.cycles % 100 == 0:
-                self.server.load_permille = int(1000 * np.median(self.cycle_s[-100:]) / self.scenario.step_s)
+                self.server.load_permille = int(1000 * np.median(list(itertools.islice(reversed(self.cycle_s), 100))) / self.scenario.step_s)
                 self.server.link_errors = self.gcs.parser.counters.bad + self.hil.parser.counters.bad
             self._send_gcs(self.server.poll(now))
 

@@ -13,6 +13,7 @@
     [sensors]
     pressure = "hil"              # "hil" or "can" (StaticPressure); ahrs likewise (ahrs.Solution)
     ahrs = "hil"
+    node_ids = [30, 31]           # the CAN sensor nodes whose messages are taken (others: counted)
 
     [can]                         # see drivers.can.bus.CanConfig
     interface = "udp_multicast"
@@ -44,6 +45,7 @@ class LinksConfig:
     esc_timeout_s: float = 0.2
     esc_silent_s: float = 2.0
     sensors: dict[str, str] = field(default_factory=lambda: {"pressure": "hil", "ahrs": "hil"})
+    sensor_node_ids: tuple[int, ...] = (30, 31)  # the CAN sensors whose messages are taken
     can: CanConfig | None = None
     hil: str | None = None
     gcs: str | None = None
@@ -70,6 +72,9 @@ def links_from_config(raw: Mapping[str, Any], *, source: str | None = None) -> L
     thr.reject_unknown()
     sen = top.table("sensors", required=False)
     sensors = {kind: sen.string(kind, "hil", choices=("hil", "can")) for kind in ("pressure", "ahrs")}
+    sensor_ids = tuple(int(v) for v in sen._get("node_ids", [30, 31]))
+    if any(not 1 <= v <= 127 for v in sensor_ids):
+        raise sen.error("node_ids", "must be node ids in 1..127")
     sen.reject_unknown()
     can = can_config_from_table(top.table("can")) if top.has("can") else None
     if (link == "can" or "can" in sensors.values()) and can is None:
@@ -81,7 +86,7 @@ def links_from_config(raw: Mapping[str, Any], *, source: str | None = None) -> L
     top.reject_unknown()
     if can is not None and can.node_id in ids:
         raise top.error("can.node_id", f"the pilot's node id {can.node_id} is also an ESC's")
-    return LinksConfig(link, rate, ids, timeout, silent, sensors, can, hil, gcs, source)
+    return LinksConfig(link, rate, ids, timeout, silent, sensors, sensor_ids, can, hil, gcs, source)
 
 
 def load_links(name_or_path: str | Path) -> LinksConfig:

@@ -102,6 +102,9 @@ class PilotEscLink:
                 self.telemetry[tel.index] = tel
             return None
         if got.type_name in (STATIC_PRESSURE, AHRS_SOLUTION):
+            if got.source_node_id not in self.links.sensor_node_ids:
+                self.unknown_nodes += 1  # a sensor we were not told of: it does not steer the estimate
+                return None
             return got
         return None
 

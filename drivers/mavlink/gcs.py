@@ -82,6 +82,12 @@ class GcsCounters:
         return dict(self.__dict__)
 
 
+def _int_param(value: float, default: int = 0) -> int:
+    """A command's float parameter as an integer; NaN or infinite (which ``int`` refuses)
+    becomes ``default``: no flags, or an id that matches nothing."""
+    return int(value) if math.isfinite(value) else default
+
+
 def statustext(severity: int, text: str):
     return dialect.MAVLink_statustext_message(int(severity), text.encode("utf-8")[:50], 0, 0)
 
@@ -197,14 +203,14 @@ class GroundStationServer:
         ap = self.autopilot
         if cmd == dialect.MAV_CMD_COMPONENT_ARM_DISARM:
             if msg.param1 == 1.0:
-                ok, why = ap.arm(force=int(msg.param2) == FORCE_ARM_MAGIC)
+                ok, why = ap.arm(force=_int_param(msg.param2) == FORCE_ARM_MAGIC)
             elif msg.param1 == 0.0:
                 ok, why = ap.disarm()
             else:
                 ok, why = False, f"arm/disarm param1 must be 0 or 1, got {msg.param1:g}"
             return self._with_reason(msg, cmd, ok, why)
         if cmd == dialect.MAV_CMD_DO_SET_MODE:
-            if not int(msg.param1) & dialect.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            if not _int_param(msg.param1) & dialect.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
                 return self._with_reason(msg, cmd, False, "set mode: custom mode flag not set")
             ok, why = ap.set_mode(int(msg.param2)) if float(msg.param2).is_integer() else (False, f"mode {msg.param2:g}")
             return self._with_reason(msg, cmd, ok, why)
@@ -214,7 +220,7 @@ class GroundStationServer:
             ok, why = ap.set_mode(Mode.AUTO)
             return self._with_reason(msg, cmd, ok, why)
         if cmd in (dialect.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, dialect.MAV_CMD_REQUEST_MESSAGE):
-            wanted = dialect.MAVLINK_MSG_ID_AUTOPILOT_VERSION if cmd == dialect.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES else int(msg.param1)
+            wanted = dialect.MAVLINK_MSG_ID_AUTOPILOT_VERSION if cmd == dialect.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES else _int_param(msg.param1, -1)
             reply = self._message_by_id(wanted)
             if reply is None:
                 return [self._ack(msg, cmd, False, "", dialect.MAV_RESULT_UNSUPPORTED)]
@@ -222,14 +228,14 @@ class GroundStationServer:
         if cmd == dialect.MAV_CMD_GET_HOME_POSITION:
             return [self._ack(msg, cmd, True, ""), self.home_position()]
         if cmd == dialect.MAV_CMD_SET_MESSAGE_INTERVAL:
-            msg_id, interval_us = int(msg.param1), msg.param2
+            msg_id, interval_us = _int_param(msg.param1, -1), msg.param2
             if msg_id not in DEFAULT_RATES_HZ:
                 return [self._ack(msg, cmd, False, "", dialect.MAV_RESULT_UNSUPPORTED)]
             if interval_us == 0:
                 self.rates_hz[msg_id] = DEFAULT_RATES_HZ[msg_id]
             elif interval_us < 0:
                 self.rates_hz[msg_id] = 0.0
-            elif interval_us < 1000:  # faster than 1 kHz
+            elif not interval_us >= 1000:  # faster than 1 kHz, or NaN (a NaN rate would stop the stream)
                 return [self._ack(msg, cmd, False, "")]
             else:
                 self.rates_hz[msg_id] = 1e6 / interval_us
@@ -260,7 +266,7 @@ class GroundStationServer:
     def _command_int(self, msg) -> list:
         self.counters.commands += 1
         if msg.command == dialect.MAV_CMD_DO_REPOSITION:
-            if int(msg.param2) & dialect.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE and self.autopilot.mode != Mode.GUIDED:
+            if _int_param(msg.param2) & dialect.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE and self.autopilot.mode != Mode.GUIDED:
                 ok, why = self.autopilot.set_mode(Mode.GUIDED)
                 if not ok:
                     return self._with_reason(msg, msg.command, ok, why)
@@ -300,7 +306,7 @@ class GroundStationServer:
         self.counters.guided_targets += ok
         self.counters.guided_refused += not ok
         result = dialect.MAV_MISSION_ACCEPTED if ok else dialect.MAV_MISSION_ERROR
-        replies = [dialect.MAVLink_mission_ack_message(msg.get_srcSystem(), msg.get_srcComponent(), result, dialect.MAV_MISSION_TYPE_MISSION, 0)]
+        replies = [dialect.MAVLink_mission_ack_message(msg.get_srcSystem(), msg.get_srcComponent(), result, dialect.MAV_MISSION_TYPE_MISSION)]
         if not ok:
             replies.append(statustext(dialect.MAV_SEVERITY_WARNING, why))
         return replies

@@ -179,7 +179,7 @@ def test_no_arming_while_an_expected_esc_is_silent(tmp_path):
             gcs.pump(0.2)
         assert gcs.arm(True) == dialect.MAV_RESULT_DENIED
         gcs.pump(0.3)
-        assert gcs.texts[-1].startswith("arming refused: ESC node 25"), gcs.texts[-3:]
+        assert any(t.startswith("arming refused: ESC node 25 silent") for t in gcs.texts), gcs.texts[-3:]
         escs.nodes = [DroneCanNode(i) for i in links.esc_ids(layout.n)]
         for _ in range(5):
             escs.announce(np.zeros(layout.n))
