@@ -414,6 +414,8 @@ class Pilot:
         """What the pilot does on its own between messages: telemetry, the ESC watch, the
         pre-start heartbeat to the plant, the HIL watch. It sends, and changes nothing a
         cycle reads."""
+        if self.recorder is not None:
+            self.recorder.flush_due(self.recorder.stamp())
         if self.cycles:
             silent = now - self._last_frame_at
             if silent > HIL_SILENT_S and not self._hil_silent:

@@ -65,6 +65,15 @@ class Recorder:
             self._can.file.flush()
             self._can_flushed = t
 
+    def flush_due(self, now: float) -> None:
+        """Flush every file whose period has passed (called on the pilot's housekeeping, so
+        that records on a link gone quiet reach the disk too)."""
+        for tlog in self._tlogs.values():
+            tlog.flush_if_due(now)
+        if now - self._can_flushed >= self._flush_period:
+            self._can.file.flush()
+            self._can_flushed = now
+
     def write_meta(self, meta: dict) -> None:
         lines = ["# what the pilot was when this record began (read by auvbridge replay)"]
         for key, value in meta.items():

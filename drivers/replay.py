@@ -128,14 +128,22 @@ def read_record(path: str | Path) -> Record:
     p = folder / FILES["can"]
     if p.is_file():
         truncated["can"] = False
+        frames = []
         reader = can.CanutilsLogReader(str(p))
         try:
             for msg in reader:
-                items.append((round(msg.timestamp * 1e6) / 1e6, "can", CanFrame(msg.arbitration_id, bytes(msg.data), msg.timestamp)))
+                frames.append((round(msg.timestamp * 1e6) / 1e6, "can", CanFrame(msg.arbitration_id, bytes(msg.data), msg.timestamp)))
         except (ValueError, IndexError, TypeError):  # a line cut in the middle
             truncated["can"] = True
         finally:
             reader.stop()
+        data = p.read_bytes()
+        if data and not data.endswith(b"\n") and not truncated["can"]:
+            # a last line cut inside its data still parses, as a shorter frame: not what was sent
+            truncated["can"] = True
+            if frames:
+                frames.pop()
+        items.extend(frames)
     items.sort(key=lambda item: item[0])  # stable: the recorder's times are unique
     return Record(folder, meta, items, truncated)
 

@@ -33,6 +33,13 @@ class TlogWriter:
             self._fh.flush()
             self._last_flush = now
 
+    def flush_if_due(self, now: float) -> None:
+        """Flush if the period has passed since the last flush, whether or not anything was
+        written since (a quiet link must not keep its last records in the buffer)."""
+        if now - self._last_flush >= self._flush_period and not self._fh.closed:
+            self._fh.flush()
+            self._last_flush = now
+
     def close(self) -> None:
         if not self._fh.closed:
             self._fh.flush()

@@ -112,3 +112,21 @@ def test_saved_outputs_round_trip(tmp_path):
     result = replay(GOLDEN / "path2-pd")
     save_outputs(tmp_path / "o.npz", result.outputs)
     assert compare(load_outputs(tmp_path / "o.npz"), result.outputs) is None
+
+
+def test_a_can_log_cut_inside_a_line_drops_that_frame_and_says_so(tmp_path):
+    case = GOLDEN / "path1-can-thrusters"
+    out = tmp_path / "cut"
+    shutil.copytree(case, out)
+    meta = (out / FILES["meta"]).read_text().replace('scenario = "../scenarios/', f'scenario = "{GOLDEN}/scenarios/')
+    (out / FILES["meta"]).write_text(meta)
+    log = out / FILES["can"]
+    text = log.read_bytes()
+    last_line_start = text.rstrip(b"\n").rfind(b"\n") + 1
+    cut = last_line_start + (len(text) - last_line_start) - 5  # inside the last line's data
+    log.write_bytes(text[:cut])
+    whole = read_record(case)
+    record = read_record(out)
+    assert record.truncated["can"]
+    cans = [i for i in record.items if i[1] == "can"]
+    assert len(cans) == len([i for i in whole.items if i[1] == "can"]) - 1  # the cut frame is not replayed
