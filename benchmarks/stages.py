@@ -174,9 +174,10 @@ def estimation() -> list[Measurement]:
     return rows
 
 
-from benchmarks import batch, campaign, can, replay, sitl_mavlink  # noqa: E402  (issues 5-8)
+from benchmarks import batch, campaign, can, durability, load, replay, sitl_mavlink  # noqa: E402  (issues 5-9)
 
 STAGES = [
     plant_step, law_evaluation, compare_wall, allocation, estimation,
     *sitl_mavlink.STAGES, *can.STAGES, *replay.STAGES, *batch.STAGES, *campaign.STAGES,
+    *load.STAGES, *durability.STAGES,
 ]
