@@ -2,6 +2,7 @@
 #   make run    creates .venv, installs auvbridge, runs the main job and prints where its report is
 #   make test   creates .venv, installs auvbridge with its test extras, runs the tests
 # make bench runs the benchmarks and prints their table.
+# make fuzz feeds every decoder and dispatcher 10^5 seeded inputs and prints their table.
 
 PYTHON ?= python3
 VENV := .venv
@@ -10,7 +11,7 @@ PIP := $(BIN)/python -m pip --disable-pip-version-check
 RUN_STAMP := $(VENV)/.stamp-run
 TEST_STAMP := $(VENV)/.stamp-test
 
-.PHONY: run test bench golden clean
+.PHONY: run test bench fuzz golden clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -32,6 +33,9 @@ test: $(TEST_STAMP)
 
 bench: $(RUN_STAMP)
 	$(BIN)/python -m benchmarks
+
+fuzz: $(RUN_STAMP)
+	$(BIN)/python -m fuzz
 
 golden: $(RUN_STAMP)
 	$(BIN)/python tests/golden/regenerate.py

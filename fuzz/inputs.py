@@ -187,9 +187,6 @@ def datagram(rng, favoured: tuple[int, ...] = ()) -> bytes:
 DRONECAN_MESSAGE_TYPES: tuple[str, ...] = tuple(
     sorted(name for name, t in dronecan.TYPENAMES.items() if t.kind == t.KIND_MESSAGE and t.default_dtid is not None)
 )
-DRONECAN_SERVICE_TYPES: tuple[str, ...] = tuple(
-    sorted(name for name, t in dronecan.TYPENAMES.items() if t.kind == t.KIND_SERVICE and t.default_dtid is not None)
-)
 
 
 def _primitive(rng, ptype):
