@@ -502,7 +502,8 @@ class Pilot:
             out["signing"] = self.gcs.mav.signing_counters.as_dict()
         if self.esc is not None:
             out |= {"can_bus": self.esc.link.counters.as_dict(), "dronecan": self.esc.node.counters.as_dict(),
-                    "escs": {"commands_sent": self.esc.commands_sent, "unknown_nodes": self.esc.unknown_nodes}}
+                    "escs": {"commands_sent": self.esc.commands_sent, "unknown_nodes": self.esc.unknown_nodes,
+                             "foreign_frames": self.esc.foreign_frames}}
         return out
 
     def close(self) -> None:

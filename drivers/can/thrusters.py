@@ -65,6 +65,8 @@ class PilotEscLink:
         self.commands_sent = 0
         self.unknown_nodes = 0
         self.sent_hook = None  # called with the frames of every send (the recorder)
+        self._listened = frozenset(self.esc_ids) | frozenset(self.links.sensor_node_ids)
+        self.foreign_frames = 0
 
     def _send(self, frames) -> None:
         self.link.send(frames)
@@ -88,6 +90,12 @@ class PilotEscLink:
     def handle_frame(self, frame, now: float):
         """One frame from the bus: ESC telemetry and liveness are kept; a completed CAN sensor
         message is returned (the caller dates it by its next control period)."""
+        source = frame.can_id & 0x7F
+        if source not in self._listened:
+            # a node we do not listen to: counted, never reassembled (DSDL decoding costs tens
+            # of µs a frame, and a flood of strangers must not eat the control loop's time)
+            self.foreign_frames += 1
+            return None
         got = self.node.decode(frame)
         if got is None:
             return None
@@ -176,6 +184,7 @@ class SimEscNodes:
         self.every = command_every(self.links, self.step_s)
         self.commands = 0
         self.foreign_commands = 0
+        self.foreign_frames = 0
         self._status_at = -1e9
         self._node_status_at = -1e9
 
@@ -184,6 +193,9 @@ class SimEscNodes:
         how many came."""
         got_n = 0
         for frame in self.link.recv(timeout_s):
+            if frame.can_id & 0x7F != self.pilot_id:
+                self.foreign_frames += 1  # only the pilot commands these ESCs: others are not even decoded
+                continue
             got = self.listener.decode(frame)
             if got is None or got.type_name != RAW_COMMAND:
                 continue

@@ -111,9 +111,9 @@ def test_the_pilot_under_a_mavlink_flood(tmp_path):
     assert c["params"]["requests"] >= 0.99 * run.flood_senders_by_type["gcs"]["PARAM_REQUEST_READ"]
 
 
-#: the CAN flood of the test: the dronecan package decodes a frame in about 75 µs, so 2 kHz
-#: costs the pilot and the plant some 15 % of a core each; 2 kHz runs in the bench
-CAN_TEST_FLOOD_HZ = 500.0
+#: the CAN flood of the test, as the bench's: frames from nodes the pilot does not listen to
+#: are counted and not decoded (the dronecan package takes about 75 µs a frame)
+CAN_TEST_FLOOD_HZ = 2000.0
 
 
 def test_the_pilot_under_a_can_flood(tmp_path):
@@ -124,7 +124,8 @@ def test_the_pilot_under_a_can_flood(tmp_path):
     print(f"CAN: 11-bit {c['can_bus']['standard_id']} of {sent['standard_id']}, unknown ESC {c['escs']['unknown_nodes']} of "
           f"{sent['unknown_esc_status']}; {c['can_bus']}; {c['dronecan']}")
     assert 0.95 * sent["standard_id"] <= c["can_bus"]["standard_id"] <= sent["standard_id"]
-    assert 0.95 * sent["unknown_esc_status"] <= c["escs"]["unknown_nodes"] <= sent["unknown_esc_status"]
+    # an ESC we do not drive is not even decoded: its frames are counted as foreign
+    assert 0.95 * sent["unknown_esc_status"] <= c["escs"]["unknown_nodes"] + c["escs"]["foreign_frames"]
     assert c["can_bus"]["received"] >= 0.95 * sent["frames"]
     assert c["can_bus"]["receive_errors"] == 0 and c["can_bus"]["send_failed"] == 0
     # the vehicle still commanded its ESCs every period
