@@ -40,7 +40,7 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable, Sequence
 
 import numpy as np
@@ -54,7 +54,6 @@ from autopilot.estimation import Health, NavigationFilter
 from autopilot.estimation.filter import Estimate
 from autopilot.guidance import Transit, WaypointFollower, hold
 from autopilot.mission import Waypoint
-from autopilot.model.kinematics import J, ssa
 from autopilot.params import ParamDef, Params
 from autopilot.reference import Reference, ReferenceSample, SeedPath1, SeedPath2
 from autopilot.linalg import all_finite
@@ -233,7 +232,6 @@ class _ModeState:
     follower: WaypointFollower | None = None
     trajectory: Reference | None = None
     last_t: float | None = None
-    extra: dict = field(default_factory=dict)
 
 
 class Autopilot:
@@ -324,7 +322,7 @@ class Autopilot:
             if active:
                 return False, f"arming refused: failsafe {', '.join(active)} active"
         self.armed = True
-        self._enter(self.mode, self._now())
+        self._fresh_mode_state()
         self._announce(self._now(), Severity.INFO, "Armed" + (" (forced)" if force else ""))
         return True, "armed"
 
@@ -358,7 +356,7 @@ class Autopilot:
     def _switch(self, mode: Mode, why: str) -> None:
         changed = mode != self.mode
         self.mode = mode
-        self._enter(mode, self._now())
+        self._fresh_mode_state()
         if changed:
             self._announce(self._now(), Severity.INFO, f"Mode {mode.name}" + ("" if why == "operator" else f" ({why})"))
 
@@ -407,7 +405,7 @@ class Autopilot:
         self.mission = tuple(waypoints)
         self.mission_current = 0
         if self.mode == Mode.AUTO and self._auto_source() == AUTO_MISSION:
-            self._enter(Mode.AUTO, self._now())
+            self._fresh_mode_state()
 
     def watchdog_tripped(self, stalled_s: float) -> None:
         """The control loop stood still for ``stalled_s`` while armed (the watchdog has sent
@@ -522,7 +520,7 @@ class Autopilot:
     def _auto_source(self) -> int:
         return int(self.params["AUTO_TRAJ"])
 
-    def _enter(self, mode: Mode, t: float) -> None:
+    def _fresh_mode_state(self) -> None:
         """Fresh mode state; the mode's targets are taken at its first cycle."""
         self._mode_state = _ModeState()
         self.guided_target = None

@@ -35,7 +35,6 @@ import numpy as np
 from autopilot.estimation import NavigationFilter, estimator_config_from_table
 from autopilot.estimation.samples import AttitudeSample, GyroSample, PressureSample
 from autopilot.loop import ManualInput, Mode
-from autopilot.model.constants import GRAVITY
 from autopilot.model.kinematics import ssa_array
 from autopilot.model.vehicle import VehicleModel
 from drivers.mavlink.parser import DatagramParser

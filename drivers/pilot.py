@@ -51,7 +51,6 @@ class _Record:
     def __init__(self, n_thrusters: int):
         self.rows: dict[str, list] = {k: [] for k in ("t", "eta", "nu", "eta_d", "eta_dot_d", "tau", "tau_commanded", "forces", "pwm", "saturated",
                                                       "health", "mode", "armed", "horizon_t", "horizon_x", "P")}
-        self.n = n_thrusters
 
     def add(self, out) -> None:
         r = self.rows

@@ -9,7 +9,6 @@ B times the mean thrust over the step.
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 
