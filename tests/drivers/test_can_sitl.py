@@ -28,7 +28,7 @@ from drivers.can.dronecan_codec import ESC_STATUS, RAW_COMMAND, DroneCanNode
 from drivers.can.links import load_links
 from autopilot.configfiles import PROJECT_CONFIGS
 from drivers.mavlink.protocol import dialect
-from drivers.run import ScriptedGcs, free_udp_port, run_two_process
+from drivers.run import COMPILE_WAIT_S, ScriptedGcs, free_udp_port, run_two_process
 from sitl.metrics import axis_metrics
 from sitl.scenario import load_scenario
 
@@ -115,10 +115,13 @@ def test_killing_the_pilot_stops_the_thrusters_within_the_esc_timeout(tmp_path):
     cli = [sys.executable, "-m", "drivers.cli"]
     pilot = subprocess.Popen(cli + ["pilot", "seed-path1-t200", "--hil", f"udpin:127.0.0.1:{hil}", "--gcs", f"udpout:127.0.0.1:{gcs.port}", "--links", str(links)],
                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    sim = subprocess.Popen(cli + ["sim", "seed-path1-t200", "--realtime", "--duration", "60", "--hil", f"udpout:127.0.0.1:{hil}", "--links", str(links)],
-                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    sim = None
     try:
-        gcs.wait_for("HEARTBEAT", 60.0)
+        # the pilot heartbeats once it has compiled (a cold cache on a busy machine: minutes);
+        # the real-time plant starts then, so that its 60 s are not spent waiting for it
+        gcs.wait_for("HEARTBEAT", COMPILE_WAIT_S, alive=lambda: pilot.poll() is None)
+        sim = subprocess.Popen(cli + ["sim", "seed-path1-t200", "--realtime", "--duration", "60", "--hil", f"udpout:127.0.0.1:{hil}", "--links", str(links)],
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         assert gcs.set_mode(19) == dialect.MAV_RESULT_ACCEPTED  # MANUAL
         deadline = time.monotonic() + 30.0
         while gcs.arm(True) != dialect.MAV_RESULT_ACCEPTED:  # refused until the ESCs are heard
@@ -185,9 +188,10 @@ def test_killing_the_pilot_stops_the_thrusters_within_the_esc_timeout(tmp_path):
         assert least <= stopped_at - last_command_at <= most, (stopped_at - last_command_at, least, most, lag)
     finally:
         for proc in (pilot, sim):
-            if proc.poll() is None:
+            if proc is not None and proc.poll() is None:
                 proc.kill()
-            proc.wait()
+            if proc is not None:
+                proc.wait()
         gcs.close()
         listener.close()
 
@@ -261,7 +265,7 @@ def test_no_arming_while_an_expected_esc_is_silent(tmp_path):
                                     "--links", str(links_path)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     escs = SimEscNodes(links, layout, 0.01)
     try:
-        gcs.wait_for("HEARTBEAT", 60.0)
+        gcs.wait_for("HEARTBEAT", COMPILE_WAIT_S, alive=lambda: pilot.poll() is None)
         since = len(gcs.texts)
         assert gcs.arm(True) == dialect.MAV_RESULT_DENIED
         assert _said(gcs, "arming refused: ESC node ", since=since) == "arming refused: ESC node 20, 21, 22, 23, 24, 25 silent"

@@ -659,7 +659,14 @@ def test_mavproxy_downloads_the_parameters_by_ftp(tmp_path, table):
         assert received, f"MAVProxy did not report an FTP parameter download:\n{output[-3000:]}"
         received_at, found = received
         assert int(found.group(1)) == params.count
-        finished = [(events[-1][0] - events[0][0], events) for events in vehicle.sessions().values() if events[-1][1] == OP_TERMINATE_SESSION]
+        # MAVProxy prints the count as the last burst arrives and terminates the session after
+        # it: wait for that datagram (bounded), rather than expect it before the print
+        deadline = time.monotonic() + 10.0
+        while True:
+            finished = [(events[-1][0] - events[0][0], events) for events in vehicle.sessions().values() if events[-1][1] == OP_TERMINATE_SESSION]
+            if finished or time.monotonic() > deadline:
+                break
+            time.sleep(0.02)
         assert finished, vehicle.sessions()
         download_s, events = min(finished, key=lambda f: f[1][-1][0])
         detected_at = next(t for t, line in lines if "Detected vehicle" in line)
