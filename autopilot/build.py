@@ -36,10 +36,11 @@ def build_autopilot(
     x0: np.ndarray | None = None,
     mode: Mode | None = Mode.AUTO,
     armed: bool = True,
+    cycle_path: str = "compiled",
 ) -> Autopilot:
     """The autopilot ``config`` describes, flying ``law_name``; by default armed in AUTO (what
     an in-process comparison flies). The filter starts at ``x0`` ([eta, nu], (12,)), or at
-    the configuration's ``initial_eta`` at rest."""
+    the configuration's ``initial_eta`` at rest. ``cycle_path``: see :attr:`Autopilot.cycle_path`."""
     control = config.control
     if law_name not in control.laws:
         raise ConfigError(f"law {law_name!r} is not among the configured laws ({', '.join(control.laws)})", source=config.source, key="control.laws")
@@ -75,6 +76,7 @@ def build_autopilot(
         actuation=actuation,
         trajectory=config.trajectory,
         manual_max=manual_authority(layout),
+        cycle_path=cycle_path,
     )
     for name, value in config.param_defaults.items():
         try:

@@ -98,6 +98,14 @@ class WaypointFollower:
             end[5] = math.atan2(end[1] - start[1], end[0] - start[0])  # along the track
         return Transit.plan(start, end, t0, speed_m_s=self._speed, yaw_rate_rad_s=self._yaw_rate)
 
+    def sample_ahead(self, t: float) -> ReferenceSample | None:
+        """What :meth:`sample` gives at ``t`` while that does not depend on the pose (the
+        leg's transit is not over, or the last waypoint is done with), changing nothing;
+        None otherwise."""
+        if not self.finished and self._transit.done(t):
+            return None
+        return self._transit.sample(t)
+
     def sample(self, t: float, eta_ned: np.ndarray) -> tuple[ReferenceSample, Waypoint | None]:
         reached = None
         if not self.finished and self._transit.done(t):

@@ -36,6 +36,7 @@ from autopilot import failsafes
 from autopilot.allocation import Allocator, ThrusterLayout
 from autopilot.allocation.ardusub_mixer import ArduSubMixer, demands_from_rc, manual_control_units, mixer_param_defaults, pilot_settings, rc_from_sticks
 from autopilot.allocation.commands import CommandCodec, ThrusterCommands
+from autopilot.compiled_cycle import STATUS_REFUSED, CompiledCycle
 from autopilot.control import VehicleState
 from autopilot.control.base import AXES, ControlLaw
 from autopilot.control.gains import MatchedDynamics
@@ -124,6 +125,9 @@ class CycleOutput:
     reached: tuple[int, ...] = ()  # mission items (seq) reached this period
 
 
+#: the values of ``Autopilot(cycle_path=...)``
+CYCLE_PATHS = ("compiled", "readable")
+
 #: builds a law: (name, axes, matched dynamics) → law
 LawFactory = Callable[[str, tuple[str, ...], MatchedDynamics], ControlLaw]
 
@@ -146,6 +150,7 @@ class Autopilot:
         trajectory: Reference | None = None,
         params: Params | None = None,
         manual_max: np.ndarray | None = None,
+        cycle_path: str = "compiled",
     ):
         self.laws = tuple(laws)
         self.axes = tuple(a for a in AXES if a in axes)
@@ -189,6 +194,10 @@ class Autopilot:
         self.guided_target: np.ndarray | None = None
         #: more pre-arm checks from the edges (an ESC that is silent): each returns why not, or None
         self.arming_checks: list[Callable[[], str | None]] = []
+        #: the path the latest cycle took ("compiled" or "readable"; None before the first)
+        self.last_path: str | None = None
+        self._law_forms: dict[tuple[str, tuple[str, ...]], tuple | None] = {}
+        self.cycle_path = cycle_path
 
     # ----------------------------------------------------------------------------------
     # what the operator is told
@@ -341,11 +350,28 @@ class Autopilot:
     def cycle(self, t: float, *, state: VehicleState | None = None, link_t: float | None = None) -> CycleOutput:
         """One control period at time ``t``: estimate, failsafes, reference, law, commands.
         ``state`` is the state to fly on when there is no estimator; ``link_t`` the
-        ground-station link's clock (for its heartbeat failsafe)."""
+        ground-station link's clock (for its heartbeat failsafe).
+
+        Where the compiled path covers the period (:meth:`compiled_cover`) it computes the
+        same outputs in one compiled call; :attr:`last_path` says which path ran."""
         self.t = t
         self._apply_params()
+        if self._compiled is not None:
+            done = self._compiled_cycle(t, link_t)
+            if isinstance(done, CycleOutput):
+                self.last_path = "compiled"
+                return done
+            self.last_path = "readable"
+            return self._readable_cycle(t, state, link_t, done)
+        self.last_path = "readable"
+        return self._readable_cycle(t, state, link_t, None)
+
+    def _readable_cycle(self, t: float, state: VehicleState | None, link_t: float | None, estimate: Estimate | None) -> CycleOutput:
+        """The cycle step by step; from ``estimate`` when the compiled path has advanced the
+        filter already and handed the rest of the period over."""
         if self.navigation is not None:
-            estimate = self.navigation.advance(t)
+            if estimate is None:
+                estimate = self.navigation.advance(t)
             state = VehicleState(estimate.eta_ned, estimate.nu_body)
             self._update_capabilities(estimate)
         else:
@@ -383,6 +409,99 @@ class Autopilot:
         self.last = CycleOutput(t, self.mode, self.armed, state, estimate, reference, tau, tau_commanded, commands, saturated, events, reached)
         return self.last
 
+    # ----------------------------------------------------------------------------------
+    # the compiled path
+
+    @property
+    def cycle_path(self) -> str:
+        """``"compiled"``: the compiled path wherever it covers a period (the default);
+        ``"readable"``: the readable path always. Either may be set between cycles."""
+        return self._cycle_path
+
+    @cycle_path.setter
+    def cycle_path(self, path: str) -> None:
+        if path not in CYCLE_PATHS:
+            raise ValueError(f"cycle_path must be one of {', '.join(CYCLE_PATHS)}, got {path!r}")
+        self._cycle_path = path
+        self._compiled = self._compiled_twin() if path == "compiled" else None
+
+    def _compiled_twin(self) -> CompiledCycle | None:
+        nav, act = self.navigation, self.actuation
+        if nav is None or act is None or nav.config.backend != "compiled" or act.allocator.compiled_form() is None:
+            return None
+        return CompiledCycle(nav, act)
+
+    def compiled_cover(self, t: float, link_t: float | None = None) -> str | None:
+        """Why the compiled path would not take a period at ``t`` now, or None when it
+        would (its failsafe check on the new estimate may still hand the period back)."""
+        if self._compiled is None:
+            if self.cycle_path == "readable":
+                return "the readable path is forced"
+            return "no compiled twin for this estimator and allocator"
+        nav = self.navigation
+        if not (math.isfinite(t) and t >= nav._newest):
+            return "time not after the filter's newest (the readable path says why)"
+        axes = self._mode_axes[self.mode]
+        if not axes:
+            return f"no law in {self.mode.name}"
+        if any(self.failsafes[name].cause_present for name in ("gcs", "ekf", "sensors")):
+            return "a failsafe cause is present"
+        silence = failsafes.heartbeat_silence(link_t, self._gcs_last_heartbeat)
+        if silence is not None and silence > self.params["FS_GCS_TIMEOUT"]:
+            return "ground-station heartbeat lost"
+        if self._mode_memory.entered_t is None:
+            return f"first cycle of {self.mode.name}"
+        if self._law_form(axes) is None:
+            return f"law {self.law_name} has no compiled form"
+        return None
+
+    def _law_form(self, axes: tuple[str, ...]) -> tuple | None:
+        law, key = self.law(axes)
+        if key not in self._law_forms:
+            self._law_forms[key] = law.compiled_form()
+        return self._law_forms[key]
+
+    def _compiled_cycle(self, t: float, link_t: float | None) -> CycleOutput | Estimate | None:
+        """The period through :mod:`autopilot.compiled_cycle`: its CycleOutput; or the new
+        estimate, when a failsafe cause is met on it or the law or the allocator refuse its
+        input (the readable path goes on from there); or None, when the compiled path does
+        not cover the period (nothing done)."""
+        if self.compiled_cover(t, link_t) is not None:
+            return None
+        mode, memory = self._modes[self.mode], self._mode_memory
+        ahead = mode.reference_ahead(memory, t)
+        if ahead is None:
+            return None
+        axes = self._mode_axes[self.mode]
+        memory.advance(t)
+        if ahead.waypoint_index is not None:
+            self.mission_current = ahead.waypoint_index
+        compiled = self._compiled
+        armed = self.armed
+        estimate, status, result = compiled.run(t, ahead.reference, self._law_form(axes), armed, self._codec_memory, self.step_s)
+        self._capabilities = compiled.capabilities(status)
+        if status & STATUS_REFUSED or estimate.health == Health.UNHEALTHY or failsafes.missing(self.mode, self._capabilities):
+            return estimate
+        state = VehicleState(estimate.eta_ned, estimate.nu_body)
+        self._state = state
+        n = compiled.n
+        act = self.actuation
+        forces = result[18 : 18 + n].copy()
+        commands = ThrusterCommands(forces, result[18 + n : 18 + 2 * n].copy())
+        saturated = result[18 + 2 * n : 18 + 3 * n] != 0.0
+        if armed:
+            tau = result[12:18].copy()
+            self._codec_memory = forces
+        else:
+            tau = np.zeros(6)
+            self._codec_memory = act.codec.initial_memory()
+        tau_commanded = act.layout.B @ commands.forces_n
+        self.navigation.set_input(t, tau_commanded)
+        events, self._pending = tuple(self._pending), []
+        reached, self._reached = tuple(self._reached), []
+        self.last = CycleOutput(t, self.mode, armed, state, estimate, ahead.reference, tau, tau_commanded, commands, saturated, events, reached)
+        return self.last
+
     def _manual_mix(self):
         """The sticks as ArduSub's MANUAL mode mixes them (its joystick transform and gains
         for MANUAL_CONTROL's sticks, RC override pulses as they are; then its mixer), with
@@ -407,6 +526,7 @@ class Autopilot:
         self._params_revision = self.params.revision
         self._law_cache.clear()
         self._law_memory.clear()
+        self._law_forms.clear()
 
     @property
     def law_name(self) -> str:

@@ -174,6 +174,13 @@ class FlightMode(ABC):
         """The reference at ``t``, ``dt`` after the mode's previous cycle, the vehicle at
         ``eta``, the pilot's ``sticks`` (centred where they do not apply)."""
 
+    def reference_ahead(self, memory: ModeMemory, t: float) -> ModeOutput | None:
+        """What :meth:`reference` will give at ``t``, where that depends neither on the
+        pose, the sticks, ``dt`` nor the parameters and changes nothing in ``memory``
+        (the compiled cycle takes the reference before the estimate); None where it may
+        (the default), and before the mode's first cycle."""
+        return None
+
 
 @MODES.register(Mode.MANUAL)
 class Manual(FlightMode):
@@ -238,12 +245,18 @@ class PosHold(FlightMode):
     def reference(self, memory, t, dt, eta, sticks, params):
         return ModeOutput(hold(memory.hold_eta))
 
+    def reference_ahead(self, memory, t):
+        return None if memory.entered_t is None else self.reference(memory, t, 0.0, None, CENTRED, None)
+
 
 class _Transiting(FlightMode):
     """Fly ``memory.transit``; hold the pose of the first cycle while there is none."""
 
     def reference(self, memory, t, dt, eta, sticks, params):
         return ModeOutput(memory.transit.sample(t) if memory.transit is not None else hold(memory.hold_eta))
+
+    def reference_ahead(self, memory, t):
+        return None if memory.entered_t is None else self.reference(memory, t, 0.0, None, CENTRED, None)
 
 
 @MODES.register(Mode.GUIDED)
@@ -300,6 +313,16 @@ class Auto(FlightMode):
         if memory.follower is not None:
             reference, reached = memory.follower.sample(t, eta)
             return ModeOutput(reference, reached=reached, waypoint_index=memory.follower.index)
+        return ModeOutput(hold(memory.hold_eta))
+
+    def reference_ahead(self, memory, t):
+        if memory.entered_t is None:
+            return None
+        if memory.trajectory is not None:
+            return ModeOutput(memory.trajectory.sample(t - memory.entered_t))
+        if memory.follower is not None:
+            reference = memory.follower.sample_ahead(t)
+            return None if reference is None else ModeOutput(reference, waypoint_index=memory.follower.index)
         return ModeOutput(hold(memory.hold_eta))
 
 

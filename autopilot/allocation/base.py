@@ -60,6 +60,12 @@ class Allocator(ABC):
     def dof_names(self) -> tuple[str, ...]:
         return tuple(WRENCH[d] for d in self.dofs)
 
+    def compiled_form(self) -> tuple | None:
+        """(kind, P, dofs, B, f_min, f_max, B_rows, level_of_row, weights, max_iter) for the
+        compiled cycle (:mod:`autopilot.compiled_cycle`), which then allocates with the same
+        kernels; None (the default) for an allocator it does not know."""
+        return None
+
     @abstractmethod
     def allocate(self, tau_body: np.ndarray) -> Allocation:
         """Forces for the body wrench ``tau_body`` (6,); components outside ``dofs`` are ignored.

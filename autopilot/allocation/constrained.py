@@ -72,6 +72,12 @@ class PriorityAllocator(Allocator):
     def _level(self, dof: int) -> int:
         return next(level for level, rows in enumerate(self.priority) if dof in rows)
 
+    def compiled_form(self) -> tuple:
+        from autopilot.compiled_cycle import ALLOCATE_PRIORITY
+
+        lo, hi = np.ascontiguousarray(self.layout.f_min, dtype=np.float64), np.ascontiguousarray(self.layout.f_max, dtype=np.float64)
+        return ALLOCATE_PRIORITY, self.P, self.dofs, self._B, lo, hi, self._B_rows, self._level_of_row, self.weights, self._max_iter
+
     def allocate(self, tau_body: np.ndarray) -> Allocation:
         tau = checked_wrench(tau_body)
         lo, hi = self.layout.f_min, self.layout.f_max

@@ -38,6 +38,14 @@ class PseudoInverseAllocator(Allocator):
         self.P = weighted_pseudo_inverse(layout.B[self.dofs, :], w)
         self._B = np.ascontiguousarray(layout.B)
 
+    def compiled_form(self) -> tuple:
+        from autopilot.compiled_cycle import ALLOCATE_PSEUDO_INVERSE
+
+        n = self.layout.n
+        lo, hi = np.ascontiguousarray(self.layout.f_min, dtype=np.float64), np.ascontiguousarray(self.layout.f_max, dtype=np.float64)
+        unused_rows, unused_levels = np.zeros((1, n)), np.zeros(1, dtype=np.int64)
+        return ALLOCATE_PSEUDO_INVERSE, self.P, self.dofs, self._B, lo, hi, unused_rows, unused_levels, self.weights, 0
+
     def allocate(self, tau_body: np.ndarray) -> Allocation:
         tau = checked_wrench(tau_body)
         forces, achieved, saturated, finite = kernels.pinv_allocate(self.P, self.dofs, tau, self._B, self.layout.f_min, self.layout.f_max)

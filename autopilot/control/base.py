@@ -63,6 +63,13 @@ class ControlLaw(ABC):
     def initial_memory(self) -> Any:
         return None
 
+    def compiled_form(self) -> tuple | None:
+        """(kind, gains (2, 6), indices (2, k), packed model) for the compiled cycle
+        (:mod:`autopilot.compiled_cycle`), which then computes this law's wrench with the
+        same kernel; None (the default) for a law it does not know: the loop then flies
+        the law through :meth:`compute`."""
+        return None
+
     @abstractmethod
     def compute(self, t: float, state: VehicleState, reference: ReferenceSample, memory: Any = None) -> LawOutput:
         """Body wrench for ``state`` tracking ``reference`` at time ``t`` (s)."""

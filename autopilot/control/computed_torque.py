@@ -77,6 +77,11 @@ class ComputedTorque(ControlLaw):
         idx = np.flatnonzero(self.mask)
         return {"kp": self.kp[idx].tolist(), "kd": self.kd[idx].tolist()}
 
+    def compiled_form(self) -> tuple:
+        from autopilot.compiled_cycle import LAW_COMPUTED_TORQUE
+
+        return LAW_COMPUTED_TORQUE, np.vstack((self.kp, self.kd)), np.vstack((self.controlled, self.actuated)), self.model.packed
+
 
 def _positive(values: np.ndarray, mask: np.ndarray, name: str) -> np.ndarray:
     """Six gains over eta, zeroed off the controlled axes; > 0 and finite on them."""

@@ -60,3 +60,9 @@ class PD(ControlLaw):
     def gains(self) -> dict[str, list[float]]:
         idx = np.flatnonzero(self.mask)
         return {"gamma1": self.gamma1[idx].tolist(), "gamma2": self.gamma2[idx].tolist()}
+
+    def compiled_form(self) -> tuple:
+        from autopilot.compiled_cycle import LAW_PD
+
+        no_indices = np.zeros((2, 0), dtype=np.int64)
+        return LAW_PD, np.vstack((self.gamma1, self.gamma2)), no_indices, np.zeros(1)

@@ -1,0 +1,405 @@
+"""The autopilot's steady-state cycle in one compiled call: the twin of the readable path.
+
+Per control period the readable path (:meth:`autopilot.loop.Autopilot.cycle`) goes through
+the filter's ``advance`` (fuse what the delayed horizon has passed, predict to the horizon,
+predict the output to now), the failsafes, the mode's reference, the law, the allocator and
+the command codec, each a Python call around its own compiled kernel. :func:`cycle_kernel`
+runs the same kernels, in the same order and on the same values, inside one compiled call:
+the estimator's predict and update for each sample the horizon passes, the output
+prediction, the estimate's health and capabilities, the law, the allocator and the codec.
+Its results are bit for bit those of the readable path (the tests hold every output equal).
+
+What stays in Python, in :class:`CompiledCycle` and the loop: the modes (the reference comes
+in as three arrays), arming, the failsafes and the events. The loop asks the compiled path
+only where its outcome cannot differ from the readable one (see
+:meth:`autopilot.loop.Autopilot.compiled_cover`): an estimator on the compiled backend, a
+law and an allocator this module knows, a mode whose reference does not depend on this
+period's estimate, and no failsafe cause present. After the call the failsafes' causes are
+checked on the new estimate; when one is met the loop carries on along the readable path
+from that estimate (the compiled law, allocation and commands are then dropped: they
+change nothing until taken).
+
+The samples the horizon passes go in as plain arrays (one row per sample: time, sensor
+slot, measurement), and so do the reference and the codec's memory: a compiled decoder of
+the sensor frames can fill them directly.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from autopilot.allocation import kernels as allocation_kernels
+from autopilot.allocation.commands import _encode
+from autopilot.control import kernels as law_kernels
+from autopilot.estimation import kernels as filter_kernels
+from autopilot.estimation.filter import Estimate, Health
+from autopilot.linalg import all_finite
+from autopilot.model.kinematics import COS_THETA_MIN
+
+#: law kinds the kernel knows (``ControlLaw.compiled_form``)
+LAW_COMPUTED_TORQUE, LAW_PD = 1, 2
+#: allocator kinds the kernel knows (``Allocator.compiled_form``)
+ALLOCATE_PSEUDO_INVERSE, ALLOCATE_PRIORITY = 1, 2
+
+# columns of a row of the samples the horizon has passed (``due``)
+DUE_T, DUE_SLOT, DUE_Z, DUE_NIS, DUE_OUTCOME = 0, 1, 2, 5, 6
+DUE_COLUMNS = 7
+#: outcome of a due sample: fused, gated, or not fit to fuse (a GPS fix below the surface)
+FUSED, GATED, INVALID = 0, 1, 2
+
+# entries of the filter's settings (``filter_settings``)
+F_STEP, F_PSD, F_GPS_DEPTH, F_SIGMA2, F_SIGMA = 0, 1, 7, 8, 9
+# the filter's clock (read and written): horizon time, output time (NaN: none), inputs [lo, hi)
+C_HORIZON, C_OUT_T, C_IN_LO, C_IN_HI = 0, 1, 2, 3
+# columns of sensor_info: is a GPS, is required, capability bit it keeps alive
+S_GPS, S_REQUIRED, S_CAPABILITY = 0, 1, 2
+#: capability bits, as :func:`autopilot.failsafes.capabilities` names them
+CAP_DEPTH, CAP_ATTITUDE, CAP_POSITION = 1, 2, 4
+CAPABILITY_NAMES = ((CAP_DEPTH, "depth"), (CAP_ATTITUDE, "attitude"), (CAP_POSITION, "position"))
+
+# the kernel's status word: health (2 bits), capabilities (3 bits), and whether the law's
+# or the allocator's input was unfit (the readable path then says why)
+STATUS_HEALTH_MASK = 3
+STATUS_CAPS_SHIFT = 2
+STATUS_REFUSED = 1 << 5
+
+
+@njit(cache=True)
+def _first_input(in_t, lo, hi, t0):
+    """Index of the input in force at ``t0``: the last one in [lo, hi) that starts at or before it."""
+    i = lo
+    while i < hi and in_t[i] <= t0:
+        i += 1
+    return max(lo, i - 1)
+
+
+@njit(cache=True)
+def _one_segment(in_t, lo, hi, t0, t1):
+    """The index of the one input held over (t0, t1], or -1 when there are several (or none)."""
+    i = _first_input(in_t, lo, hi, t0)
+    found = -1
+    while i < hi:
+        t_i = in_t[i]
+        if t_i >= t1:
+            break
+        t_next = in_t[i + 1] if i + 1 < hi else np.inf
+        if min(t1, t_next) > max(t0, t_i):
+            if found >= 0:
+                return -1
+            found = i
+        i += 1
+    return found
+
+
+@njit(cache=True)
+def _predict_to(x, P, t_h, t, in_t, in_tau, lo, hi, step, psd, p):
+    """The horizon state predicted from ``t_h`` to ``t`` through the recorded inputs, in the
+    steps the filter's ``_predict_to`` takes: (x, P, new horizon time)."""
+    if t <= t_h:
+        return x, P, t_h
+    i = _first_input(in_t, lo, hi, t_h)
+    while i < hi:
+        t_i = in_t[i]
+        if t_i >= t:
+            break
+        t_next = in_t[i + 1] if i + 1 < hi else np.inf
+        start = max(t_h, t_i)
+        end = min(t, t_next)
+        if end > start:
+            now = start
+            while end - now > 1e-12:
+                dt = min(step, end - now)
+                x, P = filter_kernels.predict(x, P, in_tau[i], dt, psd, p)
+                now += dt
+        i += 1
+    return x, P, t
+
+
+@njit(cache=True)
+def _fuse(x, P, sensor, z):
+    """The gated update with one sensor's packed constants (``kernels.pack_sensor``)."""
+    m = int(sensor[1])
+    idx = np.empty(m, dtype=np.int64)
+    angles = np.empty(m, dtype=np.bool_)
+    for a in range(m):
+        idx[a] = int(sensor[2 + a])
+        angles[a] = sensor[2 + m + a] != 0.0
+    R = sensor[2 + 2 * m : 2 + 2 * m + m * m].copy().reshape((m, m))
+    return filter_kernels.gated_update(x, P, z[:m].copy(), idx, R, angles, sensor[0])
+
+
+@njit(cache=True)
+def advance_filter(x, P, in_t, in_tau, clock, out_x, p, settings, sensors, sensor_info, t_now, horizon, due, n_due, stale):
+    """The filter's ``advance(t_now)`` after its queue gave up the ``n_due`` samples up to
+    ``horizon`` (rows of ``due``, in fusion order): fuse each (its NIS and outcome written
+    into its row), predict to the horizon, drop the inputs before it, predict the output.
+
+    ``x`` (12) and ``P`` (12 × 12) are written in place, and so is ``clock``; ``out_x`` (12)
+    takes the output prediction. ``stale`` (bool per sensor slot) is the staleness watch of
+    this period. Returns (health, capability bits).
+    """
+    t_h = clock[C_HORIZON]
+    lo = int(clock[C_IN_LO])
+    hi = int(clock[C_IN_HI])
+    out_t = clock[C_OUT_T]
+    step = settings[F_STEP]
+    psd = settings[F_PSD : F_PSD + 6]
+    xs = x.copy()
+    Ps = P.copy()
+    for k in range(n_due):
+        t_s = due[k, DUE_T]
+        slot = int(due[k, DUE_SLOT])
+        sensor = sensors[slot]
+        z = due[k, DUE_Z : DUE_Z + 3].copy()
+        out_t = np.nan  # the horizon's past changes: predict the output afresh
+        if sensor_info[slot, S_GPS] == 0 and t_s > t_h:
+            i = _one_segment(in_t, lo, hi, t_h, t_s)
+            if i >= 0:  # one held wrench: the predict and the update of one compiled call
+                m = int(sensor[1])
+                xs, Ps, nis, accepted = filter_kernels.predict_and_update_packed(xs, Ps, t_h, t_s, in_tau[i], settings, p, sensor, z[:m].copy())
+                t_h = t_s
+                due[k, DUE_NIS] = nis
+                due[k, DUE_OUTCOME] = FUSED if accepted else GATED
+                continue
+        xs, Ps, t_h = _predict_to(xs, Ps, t_h, t_s, in_t, in_tau, lo, hi, step, psd, p)
+        if sensor_info[slot, S_GPS] != 0 and not (xs[2] <= settings[F_GPS_DEPTH]):
+            due[k, DUE_NIS] = np.nan
+            due[k, DUE_OUTCOME] = INVALID  # no GPS fix below the surface
+            continue
+        xs, Ps, nis, accepted = _fuse(xs, Ps, sensor, z)
+        due[k, DUE_NIS] = nis
+        due[k, DUE_OUTCOME] = FUSED if accepted else GATED
+    xs, Ps, t_h = _predict_to(xs, Ps, t_h, horizon, in_t, in_tau, lo, hi, step, psd, p)
+    while lo + 1 < hi and in_t[lo + 1] <= t_h:
+        lo += 1
+    if out_t == out_t and out_t <= t_now:  # carried forward while no fusion changed the past
+        out = filter_kernels.predict_over_inputs(out_x, in_t, in_tau, lo, hi, out_t, t_now, step, p)
+    else:
+        out = filter_kernels.predict_over_inputs(xs, in_t, in_tau, lo, hi, t_h, t_now, step, p)
+    x[:] = xs
+    P[:, :] = Ps
+    out_x[:] = out
+    clock[C_HORIZON] = t_h
+    clock[C_OUT_T] = t_now
+    clock[C_IN_LO] = lo
+    return _health(out, Ps, stale, sensor_info, settings[F_SIGMA2]), _capabilities(xs, Ps, stale, sensor_info, settings[F_SIGMA])
+
+
+@njit(cache=True)
+def _health(x_out, P, stale, sensor_info, sigma2):
+    """``NavigationFilter.health`` on the output prediction and the horizon's covariance."""
+    if not (all_finite(x_out) and all_finite(P)):
+        return 2
+    degraded = False
+    for s in range(stale.shape[0]):
+        if stale[s]:
+            if sensor_info[s, S_REQUIRED] != 0:
+                return 2
+            degraded = True
+    if degraded or max(P[0, 0], P[1, 1]) > sigma2:
+        return 1
+    return 0
+
+
+@njit(cache=True)
+def _capabilities(x_h, P, stale, sensor_info, sigma):
+    """:func:`autopilot.failsafes.capabilities` as bits: a sensor-backed capability while one
+    of its sensors is not stale, position while the horizontal sigma is within its bound."""
+    if not (all_finite(x_h) and all_finite(P)):
+        return 0
+    caps = 0
+    for s in range(stale.shape[0]):
+        if not stale[s]:
+            caps |= sensor_info[s, S_CAPABILITY]
+    if math.sqrt(max(P[0, 0], P[1, 1])) <= sigma:
+        caps |= CAP_POSITION
+    return caps
+
+
+@njit(cache=True)
+def law_wrench(kind, eta, nu, eta_d, eta_dot_d, eta_ddot_d, gains, indices, p):
+    """The law's wrench (6), or NaNs where the readable law would refuse (pitch at ±90°,
+    a singular actuated system): the readable path then raises its error."""
+    theta = eta[4]
+    if not (np.isfinite(theta) and abs(math.cos(theta)) >= COS_THETA_MIN):
+        tau = np.empty(6)
+        tau[:] = np.nan
+        return tau
+    if kind == LAW_COMPUTED_TORQUE:
+        return law_kernels.computed_torque(eta, nu, eta_d, eta_dot_d, eta_ddot_d, gains[0], gains[1], indices[0], indices[1], p)
+    return law_kernels.pd(eta, nu, eta_d, eta_dot_d, gains[0], gains[1])
+
+
+@njit(cache=True)
+def allocate(kind, tau, P_alloc, dofs, B, f_min, f_max, B_rows, level_of_row, weights, max_iter):
+    """The allocator's ``allocate``: (forces, saturated); the caller has checked tau finite."""
+    x0, _achieved, clipped, _finite = allocation_kernels.pinv_allocate(P_alloc, dofs, tau, B, f_min, f_max)
+    if kind == ALLOCATE_PSEUDO_INVERSE or not clipped.any():
+        return x0, clipped
+    k = dofs.shape[0]
+    rows = np.empty(k)
+    for j in range(k):
+        rows[j] = tau[dofs[j]]
+    x, _, _ = allocation_kernels.lexicographic(B_rows, level_of_row, rows, weights, f_min, f_max, x0, max_iter)
+    forces, _achieved, _ = allocation_kernels.clip_and_wrench(x, B, f_min, f_max)
+    n = forces.shape[0]
+    saturated = np.empty(n, dtype=np.bool_)
+    for i in range(n):
+        tol = 1e-9 * (f_max[i] - f_min[i])
+        saturated[i] = (forces[i] >= f_max[i] - tol) | (forces[i] <= f_min[i] + tol)
+    return forces, saturated
+
+
+@njit(cache=True)
+def cycle_kernel(
+    x, P, in_t, in_tau, clock, out_x, p, settings, sensors, sensor_info, t_now, horizon, due, n_due, stale,
+    eta_d, eta_dot_d, eta_ddot_d, law_kind, law_gains, law_indices, law_p,
+    alloc_kind, alloc_P, dofs, B, f_min, f_max, B_rows, level_of_row, weights, max_iter,
+    codec_memory, dt, per_thruster, tables, lengths, armed, result,
+):
+    """One period: :func:`advance_filter`, then the law on the estimate, the allocator and
+    the codec. ``result`` takes [output prediction (12), wrench asked (6), forces (n),
+    pulses (n), saturated (n, 0 or 1)]; returns the status word (health, capabilities,
+    refused)."""
+    health, caps = advance_filter(x, P, in_t, in_tau, clock, out_x, p, settings, sensors, sensor_info, t_now, horizon, due, n_due, stale)
+    status = health | (caps << STATUS_CAPS_SHIFT)
+    n = f_min.shape[0]
+    result[0:12] = out_x
+    tau = law_wrench(law_kind, out_x[0:6], out_x[6:12], eta_d, eta_dot_d, eta_ddot_d, law_gains, law_indices, law_p)
+    if not all_finite(tau):
+        return status | STATUS_REFUSED
+    if not armed:
+        result[12:18] = 0.0
+        result[18 : 18 + n] = 0.0
+        for i in range(n):
+            result[18 + n + i] = per_thruster[i, 3]  # neutral
+        result[18 + 2 * n : 18 + 3 * n] = 0.0
+        return status
+    result[12:18] = tau
+    forces, saturated = allocate(alloc_kind, tau, alloc_P, dofs, B, f_min, f_max, B_rows, level_of_row, weights, max_iter)
+    limited, pwm = _encode(forces, codec_memory, dt, per_thruster, tables, lengths)
+    result[18 : 18 + n] = limited
+    result[18 + n : 18 + 2 * n] = pwm
+    for i in range(n):
+        result[18 + 2 * n + i] = 1.0 if saturated[i] else 0.0
+    return status
+
+
+class CompiledCycle:
+    """The compiled path's side of one autopilot: the filter's and the actuators' constants
+    packed once, the buffers the kernel writes, and the glue that keeps the filter's own
+    state (the same arrays and counters its ``advance`` uses) as the readable path leaves it.
+
+    ``navigation`` on the compiled backend, ``actuation`` with an allocator and a codec."""
+
+    def __init__(self, navigation, actuation):
+        nav = navigation
+        config = nav.config
+        self.navigation = nav
+        self.actuation = actuation
+        specs = config.sensors
+        self._slot = {s.name: i for i, s in enumerate(specs)}
+        self._counters = [nav.counters[s.name] for s in specs]
+        width = max(len(c) for c in nav._sensor_constants.values()) if nav._sensor_constants else 2
+        self.sensors = np.zeros((len(specs), width))
+        for i, s in enumerate(specs):
+            if s.name in nav._sensor_constants:
+                packed = nav._sensor_constants[s.name]
+                self.sensors[i, : packed.size] = packed
+        self.sensor_info = np.zeros((len(specs), 3), dtype=np.int64)
+        for i, s in enumerate(specs):
+            self.sensor_info[i, S_GPS] = s.kind == "gps"
+            self.sensor_info[i, S_REQUIRED] = s.required
+            self.sensor_info[i, S_CAPABILITY] = CAP_DEPTH if s.kind == "pressure" else CAP_ATTITUDE if s.kind == "ahrs" else 0
+        # health compares the variance with sigma**2 as Python squares it, the capabilities
+        # the standard deviation with sigma: both as the readable path does
+        sigma = config.position_sigma_degraded_m
+        self.settings = np.concatenate((nav._settings, [config.gps_max_depth_m, sigma**2, sigma]))
+        self.stale = np.zeros(len(specs), dtype=np.bool_)
+        self.due = np.zeros((16, DUE_COLUMNS))
+        self.clock = np.zeros(4)
+        layout = actuation.layout
+        self.n = layout.n
+        self.result = np.zeros(18 + 3 * layout.n)
+        self._B = np.ascontiguousarray(layout.B)
+        codec = actuation.codec
+        self._codec = (codec._per_thruster, codec._tables, codec._lengths)
+        self.allocator = actuation.allocator.compiled_form()
+        #: capability bits → the frozenset the failsafes use
+        self.capability_sets = tuple(frozenset(name for bit, name in CAPABILITY_NAMES if bits & bit) for bits in range(8))
+
+    def _pop_due(self, horizon: float) -> int:
+        """Take the samples up to ``horizon`` off the filter's queue, in its order, into ``due``."""
+        import heapq
+
+        queue = self.navigation._queue
+        n = 0
+        while queue and queue[0][0] <= horizon:
+            t_s, _, sample, z = heapq.heappop(queue)
+            if n == self.due.shape[0]:
+                self.due = np.concatenate((self.due, np.zeros_like(self.due)))
+            row = self.due[n]
+            row[DUE_T] = t_s
+            row[DUE_SLOT] = self._slot[sample.sensor]
+            row[DUE_Z : DUE_Z + z.shape[0]] = z
+            n += 1
+        return n
+
+    def run(self, t_now: float, reference, law_form, armed: bool, codec_memory: np.ndarray, step_s: float):
+        """Advance the filter to ``t_now`` and compute the law, allocation and commands for
+        ``reference`` (the mode's :class:`~autopilot.reference.ReferenceSample`).
+
+        Returns (estimate, status, result): ``result`` as :func:`cycle_kernel` fills it
+        (a view on this object's buffer, valid until the next call)."""
+        nav = self.navigation
+        config = nav.config
+        nav._newest = t_now
+        horizon = max(nav._t, t_now - config.fusion_delay_s)
+        n_due = self._pop_due(horizon)
+        last_seen = nav._last_seen
+        stale = self.stale
+        for slot, (name, counters, timeout_s, _) in enumerate(nav._watch):
+            flag = t_now - last_seen[name] > timeout_s
+            counters.stale = flag
+            stale[slot] = flag
+        ekf = nav._ekf
+        clock = self.clock
+        clock[C_HORIZON] = nav._t
+        clock[C_OUT_T] = np.nan if nav._out_t is None else nav._out_t
+        clock[C_IN_LO] = nav._in_lo
+        clock[C_IN_HI] = nav._in_hi
+        law_kind, law_gains, law_indices, law_p = law_form
+        a = self.allocator
+        per_thruster, tables, lengths = self._codec
+        status = cycle_kernel(
+            ekf.x, ekf.P, nav._in_t, nav._in_tau, clock, nav._out_x, nav._packed, self.settings, self.sensors, self.sensor_info,
+            t_now, horizon, self.due, n_due, stale,
+            reference.eta, reference.eta_dot, reference.eta_ddot, law_kind, law_gains, law_indices, law_p,
+            a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7], a[8], a[9],
+            codec_memory, step_s, per_thruster, tables, lengths, armed, self.result,
+        )
+        nav._t = float(clock[C_HORIZON])
+        nav._in_lo = int(clock[C_IN_LO])
+        nav._out_t = t_now
+        due = self.due
+        counters = self._counters
+        for k in range(n_due):
+            c = counters[int(due[k, DUE_SLOT])]
+            outcome = due[k, DUE_OUTCOME]
+            if outcome == INVALID:
+                c.invalid += 1
+                continue
+            c.nis.append(float(due[k, DUE_NIS]))
+            if outcome == FUSED:
+                c.fused += 1
+            else:
+                c.gated += 1
+        x_out = self.result[0:12].copy()
+        estimate = Estimate(t_now, x_out[0:6], x_out[6:12], nav._t, ekf.x.copy(), ekf.P.copy(), Health(status & STATUS_HEALTH_MASK))
+        return estimate, status, self.result
+
+    def capabilities(self, status: int) -> frozenset[str]:
+        return self.capability_sets[(status >> STATUS_CAPS_SHIFT) & 7]

@@ -1,0 +1,171 @@
+"""The compiled cycle (autopilot/compiled_cycle.py) is the readable cycle's twin.
+
+Two autopilots built alike, one forced onto the readable path, fly side by side on one
+simulated vehicle: each period both get the same sensor samples, and every output of every
+period (estimate, covariance, reference, wrenches, forces, pulses, saturation, mode, events)
+must be the same bit for bit, which is what the golden replays need as well: the pilot then
+flies the compiled path everywhere. The flights: a whole seed path 1 run through six T200
+on the EKF, the whole BlueROV2 Heavy survey mission, PD on the Heavy's path 1 (the priority
+allocator saturating), a 400 Hz flight, and flights that leave the compiled path's cover
+(a failsafe, a mode without a law, a law with memory) and come back.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from autopilot.estimation import EstimatorError, PressureSample
+from autopilot.loop import Mode
+from sitl.scenario import load_scenario
+from sitl.vehicle_sim import SimulatedVehicle, build_autopilot
+
+
+def _same(a, b, where: str) -> None:
+    """Every output of two CycleOutputs equal, bit for bit (NaN equal to NaN)."""
+    assert (a.t, a.mode, a.armed, a.events, a.reached) == (b.t, b.mode, b.armed, b.events, b.reached), where
+    pairs = {
+        "eta": (a.state.eta_ned, b.state.eta_ned),
+        "nu": (a.state.nu_body, b.state.nu_body),
+        "horizon_x": (a.estimate.horizon_x, b.estimate.horizon_x),
+        "P": (a.estimate.P, b.estimate.P),
+        "eta_d": (a.reference.eta, b.reference.eta),
+        "eta_dot_d": (a.reference.eta_dot, b.reference.eta_dot),
+        "eta_ddot_d": (a.reference.eta_ddot, b.reference.eta_ddot),
+        "tau_body": (a.tau_body, b.tau_body),
+        "tau_commanded": (a.tau_commanded, b.tau_commanded),
+        "forces": (a.commands.forces_n, b.commands.forces_n),
+        "pwm": (a.commands.pwm_us, b.commands.pwm_us),
+        "saturated": (a.saturated, b.saturated),
+    }
+    for name, (x, y) in pairs.items():
+        assert np.array_equal(x, y, equal_nan=True), f"{name} differs {where}: max |diff| {np.nanmax(np.abs(np.asarray(x, float) - y))}"
+    assert (a.estimate.t, a.estimate.horizon_t, a.estimate.health) == (b.estimate.t, b.estimate.horizon_t, b.estimate.health), where
+
+
+def side_by_side(scenario, law: str, *, keep=lambda sample, t: True, before_cycle=None):
+    """Fly ``scenario`` with both paths; returns (readable, compiled, paths of the compiled one).
+    ``keep(sample, t)`` picks the samples both get; ``before_cycle(k, t, autopilot)`` acts on
+    each autopilot alike before its cycle."""
+    vehicle = SimulatedVehicle(scenario)
+    readable = build_autopilot(scenario, law)
+    readable.cycle_path = "readable"
+    compiled = build_autopilot(scenario, law)
+    assert compiled.cycle_path == "compiled"
+    paths = []
+    saturated = 0
+    for k in range(scenario.steps + 1):
+        now = vehicle.t
+        samples = [s for s in vehicle.sense() if keep(s, now)]
+        outs = []
+        for autopilot in (readable, compiled):
+            if before_cycle is not None:
+                before_cycle(k, now, autopilot)
+            autopilot.push(samples, now)
+            outs.append(autopilot.cycle(now))
+        assert readable.last_path == "readable"
+        paths.append(compiled.last_path)
+        saturated += int(outs[1].saturated.any())
+        _same(outs[0], outs[1], f"at t = {now:.4f} s (compiled path: {compiled.last_path})")
+        if k < scenario.steps:
+            vehicle.advance(vehicle.actuate(pwm_wire_us=outs[1].commands.pwm_us))
+    assert readable.events == compiled.events
+    assert readable.mission_current == compiled.mission_current
+    assert readable.navigation.report() == compiled.navigation.report()
+    for name, counters in readable.navigation.counters.items():
+        assert np.array_equal(counters.nis, compiled.navigation.counters[name].nis, equal_nan=True), name
+    compiled.saturated_periods = saturated
+    return readable, compiled, paths
+
+
+def test_a_whole_seed_path_run_through_t200_on_the_ekf_is_the_same_on_both_paths():
+    scenario = load_scenario("seed-path1-t200")
+    assert scenario.estimation.mode == "ekf" and scenario.autopilot.actuators.allocator == "priority"
+    readable, compiled, paths = side_by_side(scenario, "computed-torque")
+    # every period but the mode's first goes through the compiled call
+    assert paths[0] == "readable" and paths[1:].count("compiled") == len(paths) - 1
+    fused = sum(c["fused"] for c in compiled.navigation.report().values())
+    assert fused > 5000  # the filter fused all along: the equality covers its updates
+
+
+def test_the_whole_survey_mission_is_the_same_on_both_paths():
+    scenario = load_scenario("bluerov2-heavy-survey")
+    readable, compiled, paths = side_by_side(scenario, "computed-torque")
+    reached = [e.text for e in compiled.events if e.text.startswith("Reached waypoint")]
+    assert len(reached) == len(scenario.mission)  # every waypoint, each on the readable path
+    assert paths.count("readable") >= 1 + len(scenario.mission)
+    assert paths.count("compiled") > 0.99 * len(paths)
+
+
+def test_pd_on_the_heavy_with_its_allocator_saturating_is_the_same_on_both_paths():
+    scenario = dataclasses.replace(load_scenario("bluerov2-heavy-path1"), duration_s=20.0)
+    readable, compiled, paths = side_by_side(scenario, "pd")
+    assert compiled.actuation.layout.n == 8
+    assert paths.count("compiled") == len(paths) - 1
+    assert compiled.saturated_periods > 100  # the priority allocator's QP ran, on both paths
+
+
+def test_at_400_hz_the_paths_are_the_same():
+    scenario = dataclasses.replace(load_scenario("seed-path1-t200"), step_s=0.0025, duration_s=5.0)
+    _, _, paths = side_by_side(scenario, "computed-torque")
+    assert paths.count("compiled") == len(paths) - 1
+
+
+def test_a_failsafe_hands_the_period_to_the_readable_path_and_the_paths_stay_the_same():
+    # the depth sensor falls silent at 3 s: depth goes stale, the filter unhealthy, the
+    # failsafes trip and switch modes; both paths must do it in the same period
+    scenario = dataclasses.replace(load_scenario("seed-path1-t200"), duration_s=6.0)
+    keep = lambda sample, t: not (isinstance(sample, PressureSample) and t >= 3.0)  # noqa: E731
+    readable, compiled, paths = side_by_side(scenario, "computed-torque", keep=keep)
+    assert any(e.text.startswith("Failsafe") for e in compiled.events)
+    assert compiled.mode != Mode.AUTO
+    tripped = next(k for k, e in enumerate(paths) if k > 1 and e == "readable")
+    assert 3.4 <= tripped * scenario.step_s <= 3.7  # the pressure timeout is 0.5 s
+    assert paths[:tripped].count("readable") == 1
+
+
+def test_outside_its_cover_the_loop_flies_the_readable_path_and_says_why():
+    scenario = dataclasses.replace(load_scenario("seed-path1-t200"), duration_s=1.0)
+    vehicle = SimulatedVehicle(scenario)
+    autopilot = build_autopilot(scenario, "computed-torque")
+    t = vehicle.t
+    assert autopilot.compiled_cover(t) == "first cycle of AUTO"
+    autopilot.push(vehicle.sense(), t)
+    autopilot.cycle(t)
+    assert autopilot.last_path == "readable"
+    assert autopilot.compiled_cover(t + 0.01) is None
+    assert autopilot.compiled_cover(t - 1.0) is not None  # time going back: the readable path raises
+    with pytest.raises(EstimatorError):
+        autopilot.cycle(t - 1.0)
+    autopilot.set_mode(Mode.MANUAL)
+    assert autopilot.compiled_cover(t + 0.01) == "no law in MANUAL"
+    autopilot.cycle_path = "readable"
+    assert autopilot.compiled_cover(t + 0.01) == "the readable path is forced"
+    with pytest.raises(ValueError, match="cycle_path"):
+        autopilot.cycle_path = "fast"
+
+
+def test_mode_changes_disarming_and_a_change_of_law_keep_the_paths_the_same():
+    scenario = dataclasses.replace(load_scenario("seed-path1-t200"), duration_s=8.0)
+    script = {
+        100: lambda a: a.set_mode(Mode.POSHOLD),
+        200: lambda a: a.disarm(),  # disarmed in a law mode: still compiled, neutral commands
+        260: lambda a: a.arm(force=True),
+        300: lambda a: a.set_mode(Mode.MANUAL),
+        350: lambda a: a.set_mode(Mode.SURFACE),
+        450: lambda a: a.set_mode(Mode.GUIDED),
+        460: lambda a: a.set_guided_target(np.array([1.0, 2.0, 5.0]), 0.5),
+        600: lambda a: a.params.set("CTL_LAW", 1),  # PD from here on
+    }
+
+    def before_cycle(k, t, autopilot):
+        if k in script:
+            script[k](autopilot)
+
+    readable, compiled, paths = side_by_side(scenario, "computed-torque", before_cycle=before_cycle)
+    assert [p for p in paths[300:350]] == ["readable"] * 50  # MANUAL has no law
+    assert paths[210:260].count("compiled") == 50  # disarmed in POSHOLD
+    assert paths[-100:].count("compiled") == 100  # PD in GUIDED
+    assert compiled.mode == Mode.GUIDED and compiled.law_name == "pd"
