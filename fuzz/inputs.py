@@ -13,7 +13,11 @@ same generators shrink there.
 - mutations of valid packets: bit flips, byte overwrites, truncation, extension,
   concatenation, a wrong length byte or flags;
 - valid DroneCAN transfers (single- and multi-frame) of random field values of every
-  message type ``dronecan`` knows, and their mutations.
+  message type ``dronecan`` knows, and their mutations;
+- for the fast codecs: datagrams of the HIL messages (valid frames with random fields,
+  signed and MAVLink 1 ones among them, sequence numbers counting up per sender, damaged
+  as above, mixed with other messages and garbage), the HIL messages' field values, and
+  RawCommand values and RawCommand and esc.Status payloads, valid and mutated.
 """
 
 from __future__ import annotations
@@ -110,9 +114,9 @@ def mavlink_payload(rng, msg_id: int) -> bytes:
     return bytes(out)
 
 
-def mavlink2_packet(msg_id: int, payload: bytes, *, seq: int = 0, system: int = 255, component: int = 190) -> bytes:
-    """A MAVLink 2 packet (unsigned, flags 0) with the right CRC for ``msg_id``."""
-    header = bytes([MAVLINK2_MAGIC, len(payload), 0, 0, seq & 0xFF, system, component]) + (msg_id & 0xFFFFFF).to_bytes(3, "little")
+def mavlink2_packet(msg_id: int, payload: bytes, *, seq: int = 0, system: int = 255, component: int = 190, incompat: int = 0, compat: int = 0) -> bytes:
+    """A MAVLink 2 packet (unsigned, flags 0 unless given) with the right CRC for ``msg_id``."""
+    header = bytes([MAVLINK2_MAGIC, len(payload), incompat, compat, seq & 0xFF, system, component]) + (msg_id & 0xFFFFFF).to_bytes(3, "little")
     crc = x25crc(header[1:] + payload)
     crc.accumulate(bytes([dialect.mavlink_map[msg_id].crc_extra]))
     return header + payload + crc.crc.to_bytes(2, "little")
@@ -294,3 +298,150 @@ def can_frames(rng, encoder_nodes: list, favoured: tuple[str, ...] = ()) -> list
         frames.reverse()
         return frames
     return frames[: rng.randint(1, len(frames))]
+
+
+# ------------------------------------------------------------------------------------------
+# the HIL messages of the fast codecs
+
+#: the fast codecs' message ids (:data:`drivers.mavlink.fastcodec.HOT_MESSAGES`)
+HOT_IDS: tuple[int, ...] = tuple(getattr(dialect, f"MAVLINK_MSG_ID_{name}") for name in (
+    "HIL_SENSOR", "ATTITUDE", "VISION_POSITION_DELTA", "VISION_POSITION_ESTIMATE", "HIL_GPS", "HIL_STATE_QUATERNION",
+    "HIL_ACTUATOR_CONTROLS",
+))  # fmt: skip
+MAVLINK1_MAGIC = 0xFE
+SIGNATURE_LEN = 13
+
+
+def _crc(body: bytes, msg_id: int) -> bytes:
+    crc = x25crc(body)
+    crc.accumulate(bytes([dialect.mavlink_map[msg_id].crc_extra]))
+    return crc.crc.to_bytes(2, "little")
+
+
+def signed_packet(rng, msg_id: int, payload: bytes, *, seq: int = 0, system: int = 1, component: int = 1) -> bytes:
+    """A MAVLink 2 packet flagged signed (incompat 0x01), right CRC, a random signature."""
+    header = bytes([MAVLINK2_MAGIC, len(payload), 0x01, 0, seq & 0xFF, system, component]) + (msg_id & 0xFFFFFF).to_bytes(3, "little")
+    return header + payload + _crc(header[1:] + payload, msg_id) + rng.randbytes(SIGNATURE_LEN)
+
+
+def mavlink1_packet(msg_id: int, payload: bytes, *, seq: int = 0, system: int = 1, component: int = 1) -> bytes:
+    """A MAVLink 1 packet (ids below 256 only) with the right CRC."""
+    header = bytes([MAVLINK1_MAGIC, len(payload), seq & 0xFF, system, component, msg_id & 0xFF])
+    return header + payload + _crc(header[1:] + payload, msg_id)
+
+
+def hot_packet(rng, *, senders: tuple[tuple[int, int], ...] = ((1, 1), (1, 0), (1, 190))) -> bytes:
+    """A packet of a HIL message with random fields: MAVLink 2 (trailing zeros dropped,
+    cut short, or longer than the message with a right CRC) mostly, sometimes signed,
+    MAVLink 1, or with compat or unknown incompat flags (and a right CRC). Sequence numbers run per sender mostly, so that the counting is exercised."""
+    msg_id = rng.choice(HOT_IDS)
+    payload = mavlink_payload(rng, msg_id)
+    roll = rng.random()
+    if roll < 0.3:
+        payload = payload.rstrip(b"\x00") or payload[:1]
+    elif roll < 0.4:
+        payload = payload[: rng.randint(0, len(payload))]
+    elif roll < 0.45:
+        payload = (payload + rng.randbytes(rng.randint(1, 20)))[:255]
+    system, component = rng.choice(senders) if rng.random() < 0.8 else (edge_int(rng, "B"), edge_int(rng, "B"))
+    seq = rng.getrandbits(8)
+    kind = rng.random()
+    if kind < 0.05:
+        return signed_packet(rng, msg_id, payload, seq=seq, system=system, component=component)
+    if kind < 0.1 and msg_id < 256:
+        return mavlink1_packet(msg_id, mavlink_payload(rng, msg_id), seq=seq, system=system, component=component)
+    if kind < 0.15:  # flags with a right CRC: compat flags are ignored, unknown incompat ones refuse the frame
+        return mavlink2_packet(msg_id, payload, seq=seq, system=system, component=component, incompat=rng.choice((0, 0, 2, 0x80)),
+                               compat=rng.getrandbits(8))
+    return mavlink2_packet(msg_id, payload, seq=seq, system=system, component=component)
+
+
+def _bad_crc(rng, packet: bytes) -> bytes:
+    buf = bytearray(packet)
+    buf[-rng.randint(1, 2)] ^= 1 << rng.randint(0, 7)
+    return bytes(buf)
+
+
+def hot_datagram(rng, sequence: list | None = None) -> bytes:
+    """A datagram for the fast decoder: whole frames of HIL messages (as the simulator sends
+    them, sequence numbers counting up in ``sequence`` [next seq] when given), mixed with
+    other messages, or damaged: truncations, bit flips, bad CRCs, wrong lengths and flags,
+    garbage before, between or after, concatenations."""
+    count = rng.randint(1, 6)
+    packets = [hot_packet(rng) for _ in range(count)]
+    if sequence is not None and rng.random() < 0.5:  # a lockstep sender's numbers, counting up
+        renumbered = []
+        for p in packets:
+            if p[0] == MAVLINK2_MAGIC and p[2] == 0:
+                msg_id = int.from_bytes(p[7:10], "little")
+                p = mavlink2_packet(msg_id, p[10:-2], seq=sequence[0], system=p[5], component=p[6])
+                sequence[0] = (sequence[0] + rng.choice((1, 1, 1, 2, 0, 200))) % 256
+            renumbered.append(p)
+        packets = renumbered
+    kind = rng.randint(0, 9)
+    if kind <= 3:
+        return b"".join(packets)
+    if kind == 4:  # other messages among them
+        packets.insert(rng.randint(0, len(packets)), valid_packet(rng))
+        return b"".join(packets)
+    if kind == 5:  # one bad CRC
+        i = rng.randrange(len(packets))
+        packets[i] = _bad_crc(rng, packets[i])
+        return b"".join(packets)
+    if kind == 6:  # cut anywhere
+        data = b"".join(packets)
+        return data[: rng.randint(0, len(data))]
+    if kind == 7:  # garbage before, between or after
+        packets.insert(rng.randint(0, len(packets)), raw_bytes(rng, 40))
+        return b"".join(packets)
+    if kind == 8:  # one packet mutated: bit flips, lengths, flags, cuts, concatenation
+        i = rng.randrange(len(packets))
+        packets[i] = mutate(rng, packets[i], packets[0])
+        return b"".join(packets)
+    return raw_bytes(rng, 300)
+
+
+def hot_fields(rng, parser) -> tuple[str, list]:
+    """(a HIL message's name, constructor arguments in ``fieldnames`` order): random values
+    as a valid packet carries them, now and then one field out of its type's range."""
+    msg_id = rng.choice(HOT_IDS)
+    msg = parser.decode_packet(mavlink2_packet(msg_id, mavlink_payload(rng, msg_id)))
+    values = [getattr(msg, name) for name in msg.fieldnames]
+    if rng.random() < 0.1:  # a value pymavlink's struct refuses: both must refuse it alike
+        i = rng.randrange(len(values))
+        values[i] = rng.choice((2**64, -(2**63) - 1, 1e39, -1e39, "x", None)) if not isinstance(values[i], list) else values[i][:-1]
+    return msg.get_type(), values
+
+
+def raw_command_values(rng) -> list:
+    """RawCommand values: within ±8191 mostly, at DSDL's int14 limits, beyond them (the
+    saturated cast holds them), any count from 0 to 21."""
+    n = rng.choice((0, 21)) if rng.random() < 0.05 else rng.randint(1, 20)
+    return [rng.choice((rng.randint(-8191, 8191), -8192, 8191, 0, -1, rng.randint(-(2**40), 2**40))) for _ in range(n)]
+
+
+def dronecan_payload(rng, type_name: str) -> bytes:
+    """A transfer payload of ``type_name`` (CRC taken off): a valid one from random fields,
+    one mutated (bit flip, cut, extended), or random bytes."""
+    from dronecan.transport import bytes_from_bits
+
+    roll = rng.random()
+    if roll < 0.15:
+        return rng.randbytes(rng.randint(0, 40))
+    msg = dronecan.TYPENAMES[type_name]()
+    _fill(rng, msg)
+    try:
+        payload = bytes(bytes_from_bits(msg._pack(True)))
+    except (ValueError, OverflowError, struct.error):
+        return rng.randbytes(rng.randint(0, 40))
+    if roll < 0.6 or not payload:
+        return payload
+    buf = bytearray(payload)
+    op = rng.randint(0, 2)
+    if op == 0:
+        buf[rng.randrange(len(buf))] ^= 1 << rng.randint(0, 7)
+    elif op == 1:
+        del buf[rng.randint(0, len(buf) - 1) :]
+    else:
+        buf += rng.randbytes(rng.randint(1, 10))
+    return bytes(buf)

@@ -8,7 +8,8 @@ A target builds its object once (``setup``), draws one input from an ``rng``
 - ``pending``: part of a multi-frame DroneCAN transfer, kept for the frames to come;
 - ``uncounted``: refused (or dropped) with no counter moving: a property violation.
 
-Any exception escaping ``feed`` is a crash. The objects keep their state across inputs,
+Any exception escaping ``feed`` is a crash; for the ``fast.*`` targets, which hold a fast
+codec against pymavlink or dronecan (:mod:`fuzz.crosscheck`), a disagreement is one too. The objects keep their state across inputs,
 as they do on a link (a mission upload spans messages, DroneCAN transfers span frames).
 """
 
@@ -401,6 +402,7 @@ def all_targets() -> list[Target]:
         Target("can.DroneCanNode.decode", _can_decode_setup, _can_input, _can_decode_feed),
         Target("can.PilotEscLink.handle_frame", _pilot_esc_setup, _can_input, _pilot_esc_feed),
         Target("can.SimEscNodes.poll", _sim_esc_setup, _can_input, _sim_esc_feed),
+        *_fast_targets(),
     ]
 
 
@@ -433,3 +435,73 @@ def target(name: str) -> Target:
 
 
 __all__ = ["INPUT_BUDGET_S", "FrameFeed", "Outcome", "Target", "all_targets", "feed_timed", "gcs_server", "message_of", "target", "timed_feed"]
+
+
+# ------------------------------------------------------------------------------------------
+# the fast codecs against their references (fuzz.crosscheck): a disagreement raises, a crash
+
+
+@dataclass
+class PairState:
+    pair: Any
+    sequence: list = field(default_factory=lambda: [0])
+
+
+def _pair_setup() -> PairState:
+    from fuzz.crosscheck import ParserPair
+
+    return PairState(ParserPair())
+
+
+def _fast_packet_input(rng, _state) -> bytes:
+    packet = inputs.hot_packet(rng)
+    roll = rng.random()
+    if roll < 0.5:
+        return packet
+    if roll < 0.6:
+        return inputs.raw_bytes(rng, 60)
+    return inputs.mutate(rng, packet)
+
+
+def _fast_pack_input(rng, state: PairState):
+    name, values = inputs.hot_fields(rng, state.pair.reference)
+    return name, values, rng.getrandbits(8), inputs.edge_int(rng, "B"), inputs.edge_int(rng, "B")
+
+
+def _fast_pack_feed(_state, given) -> Outcome:
+    from drivers.mavlink.fastcodec import BY_NAME, FAST_CLASSES
+    from fuzz.crosscheck import pack_pair
+
+    name, values, seq, system, component = given
+    try:
+        fast, reference = FAST_CLASSES[name](*values), BY_NAME[name].cls(*values)
+    except (TypeError, ValueError):
+        return "rejected"  # neither constructor checks values: a wrong count only
+    return pack_pair(fast, reference, seq=seq, system=system, component=component)
+
+
+def _raw_command_encode_input(rng, _state):
+    return inputs.raw_command_values(rng), rng.randint(1, 127), rng.randint(0, 40), rng.randint(0, 31)
+
+
+def _raw_command_encode_feed(_state, given) -> Outcome:
+    from fuzz.crosscheck import raw_command_encode
+
+    values, node_id, transfer_id, priority = given
+    return raw_command_encode(values, node_id=node_id, transfer_id=transfer_id, priority=priority)
+
+
+def _fast_targets() -> list[Target]:
+    from fuzz import crosscheck
+
+    RAW, STATUS = "uavcan.equipment.esc.RawCommand", "uavcan.equipment.esc.Status"
+    return [
+        Target("fast.mavlink.parse", _pair_setup, lambda rng, s: inputs.hot_datagram(rng, s.sequence), lambda s, d: s.pair.parse(d)),
+        Target("fast.mavlink.decode_packet", _pair_setup, _fast_packet_input, lambda s, p: s.pair.decode_packet(p)),
+        Target("fast.mavlink.pack", _pair_setup, _fast_pack_input, _fast_pack_feed),
+        Target("fast.dronecan.raw_command_encode", lambda: None, _raw_command_encode_input, _raw_command_encode_feed),
+        Target("fast.dronecan.raw_command_decode", lambda: None, lambda rng, _s: inputs.dronecan_payload(rng, RAW),
+               lambda _s, p: crosscheck.raw_command_decode(p)),
+        Target("fast.dronecan.esc_status_decode", lambda: None, lambda rng, _s: inputs.dronecan_payload(rng, STATUS),
+               lambda _s, p: crosscheck.esc_status_decode(p)),
+    ]

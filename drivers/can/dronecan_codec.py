@@ -13,6 +13,11 @@ the bridge sends and turn the ones it receives into our types:
   ``uavcan.equipment.ahrs.Solution`` (attitude and rates), as the same samples the estimator
   takes from MAVLink. ``StaticTemperature`` is decoded and counted but not fused (the filter
   takes the water density from its config, not from temperature).
+
+The thruster command, sent every control period, takes the compiled codec
+(:mod:`drivers.can.fast_dronecan`, held equal to ``dronecan`` bit for bit by the tests):
+:func:`raw_command` makes a :class:`RawCommand` value, which :meth:`DroneCanNode.encode`
+turns into frames without building the DSDL object; every other message is ``dronecan``'s.
 """
 
 from __future__ import annotations
@@ -29,6 +34,7 @@ from dronecan import transport
 from autopilot.counters import Counters
 from autopilot.model.thrust_curve import RAW_COMMAND_MAX
 from autopilot.estimation.samples import AttitudeSample, GyroSample, PressureSample
+from drivers.can import fast_dronecan
 from drivers.can.bus import CanFrame
 
 RAW_COMMAND = "uavcan.equipment.esc.RawCommand"
@@ -75,6 +81,18 @@ class NodeCounters(Counters):
     anonymous: int = 0
 
 
+_warmed = False
+
+
+def _warm_fast_codec() -> None:
+    """Compile the RawCommand codec once per process, when the first node is made (on an
+    empty numba cache this takes seconds: better at start-up than in the first command)."""
+    global _warmed
+    if not _warmed:
+        fast_dronecan.warm_up()
+        _warmed = True
+
+
 @dataclass
 class DroneCanNode:
     """Our node on the bus: transfer IDs out, reassembly in."""
@@ -86,6 +104,7 @@ class DroneCanNode:
     def __post_init__(self) -> None:
         if not 1 <= self.node_id <= 127:
             raise ValueError(f"a DroneCAN node id is 1..127, got {self.node_id}")
+        _warm_fast_codec()
         self._transfer_ids: dict[int, int] = {}
         self._rx = transport.TransferManager()
         self._rx_count = 0
@@ -101,7 +120,15 @@ class DroneCanNode:
             self.counters.malformed += 1
 
     def encode(self, payload, *, priority: int | None = None) -> list[CanFrame]:
-        """The frames of one broadcast transfer of ``payload`` from this node."""
+        """The frames of one broadcast transfer of ``payload`` (a dronecan message, or a
+        :class:`RawCommand`) from this node."""
+        if isinstance(payload, RawCommand):
+            dtid = fast_dronecan.RAW_COMMAND_LAYOUT.dtid
+            tid = self._transfer_ids.get(dtid, 0)
+            self._transfer_ids[dtid] = (tid + 1) % 32
+            prio = PRIORITY[RAW_COMMAND] if priority is None else priority
+            return [CanFrame(can_id, data) for can_id, data in
+                    fast_dronecan.raw_command_frames(payload.cmd, node_id=self.node_id, transfer_id=tid, priority=prio)]
         data_type = dronecan.get_dronecan_data_type(payload)
         dtid = data_type.default_dtid
         tid = self._transfer_ids.get(dtid, 0)
@@ -178,13 +205,25 @@ class RawCommandUnits:
         return np.rint(norm * RAW_COMMAND_MAX).astype(np.int64)
 
 
-def raw_command(raw: np.ndarray | list[int]):
+@dataclass(frozen=True)
+class RawCommand:
+    """``uavcan.equipment.esc.RawCommand``'s content: one command per ESC (index =
+    position), each within ±8191. :meth:`DroneCanNode.encode` sends it through the compiled
+    codec; :meth:`to_dronecan` is the same message as a ``dronecan`` object."""
+
+    cmd: tuple[int, ...]
+
+    def to_dronecan(self):
+        return message(RAW_COMMAND, cmd=list(self.cmd))
+
+
+def raw_command(raw: np.ndarray | list[int]) -> RawCommand:
     """RawCommand for the thrusters in order (ESC index = position), rounded, clipped to
-    ±8191; NaN sent as 0 (stop)."""
+    ±8191; NaN sent as 0 (stop). At most 20 ESCs."""
     values = [int(max(-RAW_COMMAND_MAX, min(RAW_COMMAND_MAX, round(v)))) if v == v else 0 for v in np.asarray(raw, dtype=np.float64).tolist()]
-    if len(values) > 20:
-        raise ValueError(f"RawCommand carries at most 20 ESCs, got {len(values)}")
-    return message(RAW_COMMAND, cmd=values)
+    if len(values) > fast_dronecan.RAW_COMMAND_LAYOUT.max_size:
+        raise ValueError(f"RawCommand carries at most {fast_dronecan.RAW_COMMAND_LAYOUT.max_size} ESCs, got {len(values)}")
+    return RawCommand(tuple(values))
 
 
 def node_status(uptime_s: float, *, health: int = HEALTH_OK, mode: int = MODE_OPERATIONAL, vendor_code: int = 0):

@@ -45,6 +45,7 @@ from autopilot.estimation.samples import (
 from autopilot.model.constants import GRAVITY
 from autopilot.model.kinematics import Rzyx
 from drivers.mavlink import hil
+from drivers.mavlink.fastcodec import FAST_CLASSES
 from drivers.mavlink.hil import Origin
 from drivers.mavlink.protocol import dialect
 
@@ -52,6 +53,9 @@ from drivers.mavlink.protocol import dialect
 #: (WMM: ~0.14 north, ~0.01 east, ~0.50 down); the filter does not fuse it.
 EARTH_FIELD_NED_GAUSS = np.array([0.14, 0.01, 0.50])
 AHRS_COMPONENT = dialect.MAV_COMP_ID_IMU
+# the dialect's classes with the fast pack (drivers.mavlink.fastcodec): the same packets
+_ATTITUDE = FAST_CLASSES["ATTITUDE"]
+_HIL_STATE_QUATERNION = FAST_CLASSES["HIL_STATE_QUATERNION"]
 
 
 def _quaternion(phi: float, theta: float, psi: float) -> list[float]:
@@ -72,7 +76,7 @@ def hil_state_quaternion(t_s: float, eta_ned: np.ndarray, nu_body: np.ndarray, o
     def int16(v: float) -> int:
         return int(max(-32768, min(32767, round(v))))
 
-    return dialect.MAVLink_hil_state_quaternion_message(
+    return _HIL_STATE_QUATERNION(
         hil.usec(t_s),
         _quaternion(phi, theta, psi),
         float(nu_body[3]),
@@ -199,7 +203,7 @@ class FrameEncoder:
                 phi, theta, psi = (float(v) for v in sample.rpy_rad)
                 p, q, r = (float(v) for v in self.truth_at(sample.t)[1][3:6])
                 # sent as the AHRS's component (MAV_COMP_ID_IMU) by the simulator's link
-                out.append(dialect.MAVLink_attitude_message(int(round(sample.t * 1e3)), phi, theta, psi, p, q, r))
+                out.append(_ATTITUDE(int(round(sample.t * 1e3)), phi, theta, psi, p, q, r))
             else:
                 raise FrameError(f"no HIL message for {type(sample).__name__}")
         if self._frames % self.truth_every == 0:

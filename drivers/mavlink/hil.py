@@ -32,7 +32,16 @@ import numpy as np
 
 from autopilot.errors import ConfigError
 from autopilot.estimation.samples import DvlSample, GpsSample, GyroSample, ImuSample, PressureSample, UsblSample
+from drivers.mavlink.fastcodec import FAST_CLASSES
 from drivers.mavlink.protocol import dialect
+
+# the dialect's message classes with the fast pack (drivers.mavlink.fastcodec): the same
+# messages and the same packets, written without pymavlink's per-byte work
+_HIL_SENSOR = FAST_CLASSES["HIL_SENSOR"]
+_VISION_POSITION_DELTA = FAST_CLASSES["VISION_POSITION_DELTA"]
+_VISION_POSITION_ESTIMATE = FAST_CLASSES["VISION_POSITION_ESTIMATE"]
+_HIL_GPS = FAST_CLASSES["HIL_GPS"]
+_HIL_ACTUATOR_CONTROLS = FAST_CLASSES["HIL_ACTUATOR_CONTROLS"]
 
 # HIL_SENSOR fields_updated bits (MAVLink common.xml, HIL_SENSOR_UPDATED_FLAGS)
 ACCEL_BITS = 0b111
@@ -78,7 +87,7 @@ def hil_sensor(
     fields |= MAG_BITS if mag_body_gauss is not None else 0
     fields |= ABS_PRESSURE_BIT if pressure_pa is not None else 0
     fields |= TEMPERATURE_BIT if temperature_c is not None else 0
-    return dialect.MAVLink_hil_sensor_message(
+    return _HIL_SENSOR(
         usec(t_s),
         *acc,
         *gyro,
@@ -173,7 +182,7 @@ def vision_position_delta_message(
     position rotated to the current body frame; no bottom lock → confidence 0."""
     if not time_delta_s > 0.0:
         raise ValueError(f"time_delta_s must be > 0, got {time_delta_s!r}")
-    return dialect.MAVLink_vision_position_delta_message(
+    return _VISION_POSITION_DELTA(
         usec(t_s), usec(time_delta_s), [float(v) for v in angle_delta_rad], [float(v) for v in position_delta_m], 100.0 if valid else 0.0
     )
 
@@ -203,7 +212,7 @@ def vision_position_estimate(sample: UsblSample, sigma_m: np.ndarray | None = No
         covariance = [0.0] * 21
         covariance[0], covariance[6], covariance[11] = var
     x, y, z = (float(v) for v in sample.position_ned)
-    return dialect.MAVLink_vision_position_estimate_message(usec(sample.t), x, y, z, math.nan, math.nan, math.nan, covariance, 0)
+    return _VISION_POSITION_ESTIMATE(usec(sample.t), x, y, z, math.nan, math.nan, math.nan, covariance, 0)
 
 
 def usbl_from_vision_position_estimate(msg, *, sensor: str = "usbl") -> UsblSample:
@@ -235,7 +244,7 @@ class Origin:
 
 def hil_gps(sample: GpsSample, origin: Origin, *, eph_m: float = 2.5, satellites: int = 10):
     lat, lon = origin.to_global(*sample.north_east)
-    return dialect.MAVLink_hil_gps_message(
+    return _HIL_GPS(
         usec(sample.t),
         3,  # 3D fix
         int(round(lat * 1e7)),
@@ -328,7 +337,7 @@ class ActuatorChannels:
     def message(self, t_s: float, pwm_us: np.ndarray, *, armed: bool, lockstep: bool = True):
         """HIL_ACTUATOR_CONTROLS at ``t_s`` for the thrusters' PWM µs (n,)."""
         mode = dialect.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
-        return dialect.MAVLink_hil_actuator_controls_message(usec(t_s), self.controls(pwm_us), mode, LOCKSTEP_FLAG if lockstep else 0)
+        return _HIL_ACTUATOR_CONTROLS(usec(t_s), self.controls(pwm_us), mode, LOCKSTEP_FLAG if lockstep else 0)
 
 
 def hil_actuator_controls(t_s: float, controls_norm: np.ndarray, *, armed: bool, lockstep: bool = True):
@@ -343,7 +352,7 @@ def hil_actuator_controls(t_s: float, controls_norm: np.ndarray, *, armed: bool,
     for i, v in enumerate(values):
         controls[i] = (-1.0 if v < -1.0 else 1.0 if v > 1.0 else float(v)) if v == v else 0.0
     mode = dialect.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
-    return dialect.MAVLink_hil_actuator_controls_message(usec(t_s), controls, mode, LOCKSTEP_FLAG if lockstep else 0)
+    return _HIL_ACTUATOR_CONTROLS(usec(t_s), controls, mode, LOCKSTEP_FLAG if lockstep else 0)
 
 
 @dataclass(frozen=True)

@@ -13,6 +13,14 @@ duplicate, or a late packet that the jump before it has already counted as lost;
 host does not reorder). A sender that restarts its numbering looks like packets from the past:
 after :data:`RESYNC_AFTER` such packets in a row its newest number is taken as the new
 start. Each sender's first packet starts its count.
+
+The HIL messages of a lockstep frame take a fast path (:mod:`drivers.mavlink.fastcodec`):
+the leading run of whole, unsigned MAVLink 2 frames of those messages with good CRCs is
+decoded there into the very messages pymavlink would make, with pymavlink's protocol
+counters moved as its parser moves them; the rest of the datagram, and every datagram when
+the protocol object checks signatures, has a callback or raises on bad input, is pymavlink's, so what is
+accepted, rejected and counted is the same either way (``fast=False`` parses everything
+with pymavlink).
 """
 
 from __future__ import annotations
@@ -21,6 +29,7 @@ import struct
 from dataclasses import dataclass, field
 
 from autopilot.counters import Counters
+from drivers.mavlink import fastcodec
 from drivers.mavlink.protocol import dialect
 
 
@@ -54,16 +63,32 @@ class SenderSequence:
         return {"packets": self.packets, "lost": self.lost, "dup": self.dup}
 
 
+_warmed = False
+
+
+def _warm_fast_codecs() -> None:
+    """Compile the fast codecs once per process, when the first parser is made (on an empty
+    numba cache this takes seconds: better before the first frame than in it)."""
+    global _warmed
+    if not _warmed:
+        fastcodec.warm_up()
+        _warmed = True
+
+
 class DatagramParser:
     """Parses datagrams into messages of :data:`dialect`; MAVLink 1 packets are accepted and
-    counted (``mavlink1``), and never change what this side sends."""
+    counted (``mavlink1``), and never change what this side sends. ``fast`` (default)
+    decodes the HIL messages on the fast path (module docstring)."""
 
-    def __init__(self) -> None:
+    def __init__(self, *, fast: bool = True) -> None:
         self._mav = dialect.MAVLink(None)
         self._mav.robust_parsing = True  # bad packets come back as MAVLink_bad_data, counted
         self.counters = ParserCounters()
         #: (system id, component id) → its sequence accounting; at most 256 × 256 entries
         self.senders: dict[tuple[int, int], SenderSequence] = {}
+        self._fast = fastcodec.PrefixDecoder() if fast else None
+        if fast:
+            _warm_fast_codecs()
 
     @property
     def mav(self):
@@ -74,13 +99,49 @@ class DatagramParser:
         """Parse with ``mav`` from now on (a signing protocol object, :mod:`drivers.mavlink.signing`)."""
         self._mav = mav
 
+    @property
+    def fast(self) -> bool:
+        """Whether the HIL messages take the fast path (module docstring); settable."""
+        return self._fast is not None
+
+    @fast.setter
+    def fast(self, on: bool) -> None:
+        if on and self._fast is None:
+            _warm_fast_codecs()
+            self._fast = fastcodec.PrefixDecoder()
+        elif not on:
+            self._fast = None
+
+    def _fast_allowed(self) -> bool:
+        mav = self._mav
+        # robust parsing: pymavlink counts bad input instead of raising, as the fast path does
+        return self._fast is not None and mav.robust_parsing and mav.signing.secret_key is None and mav.callback is None
+
     def parse(self, datagram: bytes) -> list:
         """The good messages in one datagram, in order."""
         c = self.counters
         c.datagrams += 1
         out = []
+        rest = datagram
+        if self._fast_allowed():
+            fast, used = self._fast.decode(datagram)
+            if fast:
+                mav = self._mav
+                # as pymavlink's parser would have counted these frames
+                mav.total_bytes_received += used
+                mav.total_packets_received += len(fast)
+                mav.have_prefix_error = False
+                mav.expected_length = dialect.HEADER_LEN_V2 + 2
+                for msg in fast:
+                    c.packets += 1
+                    self._count_sequence(msg)
+                out.extend(fast)
+                rest = datagram[used:]
+                if not rest:
+                    self._drop_leftover()
+                    return out
         try:
-            messages = self._mav.parse_buffer(datagram) or []
+            messages = self._mav.parse_buffer(rest) or []
         except dialect.MAVError:
             messages = []
             c.bad += 1
@@ -105,6 +166,11 @@ class DatagramParser:
         with the reason counted as :meth:`parse` counts it."""
         c = self.counters
         c.datagrams += 1
+        msg = fastcodec.decode_packet(packet) if self._fast_allowed() else None
+        if msg is not None:
+            c.packets += 1
+            self._count_sequence(msg)
+            return msg
         try:
             msg = self._mav.decode(bytearray(packet))
         except (dialect.MAVError, struct.error, IndexError, ValueError):

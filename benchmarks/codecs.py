@@ -1,0 +1,154 @@
+"""The fast codecs against their references, in the same run: pymavlink against
+:mod:`drivers.mavlink.fastcodec` for the HIL frame the pilot decodes each period and the
+HIL_ACTUATOR_CONTROLS it answers with, ``dronecan`` against :mod:`drivers.can.fast_dronecan`
+for RawCommand ×8 and esc.Status. Each pair's fast row gives the speed-up in its note
+(reference median / fast median, timed call by call in turn); both sides produce the
+same bytes or values, as the tests hold."""
+
+from __future__ import annotations
+
+import gc
+import time
+
+import numpy as np
+
+from benchmarks.harness import Measurement, summarise
+
+CALLS = 5000
+
+
+def _pair(stage: str, reference, fast, *, calls: int = CALLS, warmup: int = 200, what: str = "") -> list[Measurement]:
+    """Both timed call by call in turn, so that a busy machine slows them alike."""
+    for _ in range(warmup):
+        reference()
+        fast()
+    times: tuple[list[float], list[float]] = ([], [])
+    clock = time.perf_counter_ns
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        for _ in range(calls):
+            for fn, out in ((reference, times[0]), (fast, times[1])):
+                start = clock()
+                fn()
+                out.append((clock() - start) / 1e3)
+    finally:
+        if enabled:
+            gc.enable()
+    slow = summarise(f"{stage}: reference", "µs", times[0], None, what)
+    quick = summarise(f"{stage}: fast", "µs", times[1], None, "")
+    note = f"{slow.median / quick.median:.1f}x faster than the reference" + (f"; {what}" if what else "")
+    return [slow, Measurement(quick.stage, quick.unit, quick.median, quick.p99, quick.goal, quick.calls, note)]
+
+
+def _period_datagrams(n: int = 300) -> tuple[list[bytes], dict, object]:
+    """The datagrams the simulator sends, one per 100 Hz period, as in the lockstep SITL."""
+    from benchmarks.sitl_mavlink import _frames, _scenario
+
+    scenario = _scenario(0.01, 5.0)
+    vehicle, encoder, mav = _frames(scenario, "computed-torque")
+    datagrams = []
+    for _ in range(n):
+        samples = vehicle.sense()
+        datagrams.append(b"".join(m.pack(mav) for m in encoder.encode(vehicle.t, samples, vehicle.eta_ned, vehicle.nu_body)))
+        vehicle.advance(np.zeros(6) if vehicle.bank is None else vehicle.actuate(pwm_wire_us=np.full(vehicle.layout.n, 1500.0)))
+    names = {"pressure": "pressure", "gyro": "gyro", "imu": "imu", "ahrs": "ahrs", "dvl": "dvl", "usbl": "usbl", "gps": "gps"}
+    return datagrams, names, scenario
+
+
+def hil_frame_decode() -> list[Measurement]:
+    """One period's datagram → messages → samples: the pilot's parser and frame decoder,
+    pymavlink's parser against the fast one (the same FrameDecoder after both)."""
+    from drivers.mavlink.fastcodec import warm_up
+    from drivers.mavlink.frames import FrameDecoder
+    from drivers.mavlink.hil import Origin
+    from drivers.mavlink.parser import DatagramParser
+    from drivers.mavlink.protocol import dialect
+
+    warm_up()
+    datagrams, names, scenario = _period_datagrams()
+    per_frame = sum(len(DatagramParser(fast=False).parse(d)) for d in datagrams) / len(datagrams)
+
+    def decoding(parser):
+        decoder = FrameDecoder(Origin(*scenario.origin), names, {})
+        index = [0]
+
+        def run():
+            index[0] = (index[0] + 1) % len(datagrams)
+            if index[0] == 0:
+                decoder.last_tick_usec = -1  # the frames start over: their clock too
+            for msg in parser.parse(datagrams[index[0]]):
+                decoder.decode(msg)
+
+        return run
+
+    def parsing(parser):
+        index = [0]
+
+        def run():
+            index[0] = (index[0] + 1) % len(datagrams)
+            parser.parse(datagrams[index[0]])
+
+        return run
+
+    crc = "pymavlink's CRC in C (fastcrc)" if dialect.mcrf4xx is not None else "pymavlink's CRC in Python"
+    return [
+        *_pair("HIL frame parse", parsing(DatagramParser(fast=False)), parsing(DatagramParser()), what=f"{per_frame:.2f} messages per frame; {crc}"),
+        *_pair("HIL frame decode (parse + FrameDecoder)", decoding(DatagramParser(fast=False)), decoding(DatagramParser()),
+               what="the same FrameDecoder after both"),
+    ]
+
+
+def actuator_encode() -> list[Measurement]:
+    """HIL_ACTUATOR_CONTROLS built and packed: pymavlink's class against the fast one."""
+    from drivers.mavlink.fastcodec import FAST_CLASSES, warm_up
+    from drivers.mavlink.protocol import dialect
+
+    warm_up()
+    mav = dialect.MAVLink(None, srcSystem=1, srcComponent=1)
+    controls = [0.25, -0.5, 0.75, -1.0, 0.1, 0.0, 0.3, -0.3] + [0.0] * 8
+    reference_class = dialect.MAVLink_hil_actuator_controls_message
+    fast_class = FAST_CLASSES["HIL_ACTUATOR_CONTROLS"]
+    assert reference_class(1_250_000, controls, 128, 1).pack(mav) == fast_class(1_250_000, controls, 128, 1).pack(mav)
+    return _pair("HIL_ACTUATOR_CONTROLS build + pack", lambda: reference_class(1_250_000, controls, 128, 1).pack(mav),
+                 lambda: fast_class(1_250_000, controls, 128, 1).pack(mav), what="8 thrusters")
+
+
+def dronecan_raw_command() -> list[Measurement]:
+    """RawCommand for 8 ESCs → the frames of its transfer: dronecan's DSDL objects and
+    transport against the compiled codec."""
+    from drivers.can import fast_dronecan
+    from drivers.can.dronecan_codec import DroneCanNode, raw_command
+
+    fast_dronecan.warm_up()
+    raw = np.array([1200.0, -3400.0, 8191.0, -8191.0, 0.0, 17.0, -4000.0, 2500.5])
+    reference_node, fast_node = DroneCanNode(10), DroneCanNode(10)
+    assert reference_node.encode(raw_command(raw).to_dronecan()) == fast_node.encode(raw_command(raw))
+    return _pair("DroneCAN RawCommand x8 build + encode", lambda: reference_node.encode(raw_command(raw).to_dronecan()),
+                 lambda: fast_node.encode(raw_command(raw)), calls=2000, what="3 frames")
+
+
+def dronecan_esc_status() -> list[Measurement]:
+    """esc.Status's payload → its fields: dronecan's unpack against the compiled codec."""
+    import dronecan
+    from dronecan import transport
+
+    from drivers.can import fast_dronecan
+    from drivers.can.dronecan_codec import esc_status
+
+    fast_dronecan.warm_up()
+    payload = bytes(transport.bytes_from_bits(esc_status(3, rpm=2500, voltage_v=16.0, current_a=8.2, temperature_k=300.0, power_pct=40)._pack(True)))
+    status_type = dronecan.TYPENAMES[fast_dronecan.ESC_STATUS]
+    fields = fast_dronecan.ESC_STATUS_LAYOUT.fields
+
+    def reference():
+        value = status_type()
+        value._unpack(transport.bits_from_bytes(bytearray(payload)), True)
+        return {name: getattr(value, name) for name in fields}
+
+    assert reference() == fast_dronecan.decode_esc_status(payload)
+    return _pair("DroneCAN esc.Status decode", reference, lambda: fast_dronecan.decode_esc_status(payload), calls=2000,
+                 what="payload → fields")
+
+
+STAGES = [hil_frame_decode, actuator_encode, dronecan_raw_command, dronecan_esc_status]

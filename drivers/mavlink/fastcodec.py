@@ -1,0 +1,346 @@
+"""Fast MAVLink 2 codecs for the HIL messages on the lockstep hot path, built from pymavlink's
+own generated classes.
+
+Every layout here is read at import from the dialect's ``MAVLink_*_message`` classes: the
+message id, the ``unpacker`` (wire format and size), ``crc_extra``, ``orders`` and
+``lengths`` (wire order and array lengths), ``fieldnames`` and ``ordered_fieldnames``.
+Nothing about a message is typed in by hand, so a new pymavlink with a changed definition
+changes these codecs with it.
+
+Decode (:func:`decode_prefix`, :func:`decode_packet`): one compiled pass over a datagram
+finds the leading run of frames that are MAVLink 2, unsigned (incompat flags 0), of a
+message in :data:`HOT_MESSAGES`, no longer than the message's wire size, whole, and whose
+X.25 CRC (with the message's ``crc_extra``) is right. Each becomes the same message object
+pymavlink's ``decode`` makes (same class, same attributes: fields, header, ``_msgbuf``,
+``_payload``, ``_crc``), with the payload's trailing zeros restored as MAVLink 2 allows.
+The first frame that is anything else ends the run, and the rest of the datagram is
+pymavlink's, unchanged: signed frames, MAVLink 1, other messages, and every kind of
+damage (bad CRC, bad length, truncation, garbage) are decided and counted by pymavlink.
+
+Encode (:data:`FAST_CLASSES`): a subclass of each hot message class whose ``pack`` writes
+what pymavlink's writes (trailing-zero truncation, header, CRC with ``crc_extra``) and sets
+the same attributes; when the protocol object signs outgoing packets, or MAVLink 1 is
+asked for, it is pymavlink's ``pack``. Signing is never done here.
+
+The tests and the fuzz job hold both directions equal to pymavlink, field for field and
+bit for bit, on valid frames with random fields and on their damaged variants.
+"""
+
+from __future__ import annotations
+
+import operator
+import re
+import struct
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from drivers.mavlink.protocol import dialect
+
+#: the messages the simulator sends per step and the one the pilot answers with
+HOT_MESSAGES = (
+    "HIL_SENSOR",
+    "ATTITUDE",
+    "VISION_POSITION_DELTA",
+    "VISION_POSITION_ESTIMATE",
+    "HIL_GPS",
+    "HIL_STATE_QUATERNION",
+    "HIL_ACTUATOR_CONTROLS",
+)
+MAGIC_V2 = dialect.PROTOCOL_MARKER_V2
+HEADER_LEN = dialect.HEADER_LEN_V2  # magic, len, incompat, compat, seq, sys, comp, msgid (3)
+CRC_LEN = 2
+#: at most this many frames are decoded from one datagram here; the rest go to pymavlink
+MAX_FRAMES = 64
+
+#: the dialect is generated for MAVLink 2 (pymavlink's pack asks it on every call)
+_WIRE_V2 = float(dialect.WIRE_PROTOCOL_VERSION) == 2.0
+_header_struct = struct.Struct("<BBBBBBBHB")
+_crc_struct = struct.Struct("<H")
+
+
+# ------------------------------------------------------------------------------------------
+# compiled byte work
+
+
+@njit(cache=True)
+def x25_crc(buf, start, stop, extra):
+    """CRC-16/MCRF4XX (MAVLink's X.25) of ``buf[start:stop]`` (uint8 array) followed by the
+    byte ``extra`` (the message's CRC_EXTRA; negative: none)."""
+    crc = 0xFFFF
+    for i in range(start, stop):
+        tmp = (buf[i] ^ (crc & 0xFF)) & 0xFF
+        tmp = (tmp ^ (tmp << 4)) & 0xFF
+        crc = ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+    if extra >= 0:
+        tmp = (extra ^ (crc & 0xFF)) & 0xFF
+        tmp = (tmp ^ (tmp << 4)) & 0xFF
+        crc = ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+    return crc
+
+
+@njit(cache=True)
+def packet_crc(body, extra):
+    """The CRC of a MAVLink 2 packet's ``body`` (bytes: header and payload, magic first)."""
+    return x25_crc(body, 1, len(body), extra)
+
+
+@njit(cache=True)
+def scan_frames(buf, ids, extras, sizes, out):
+    """The leading run of fast-decodable frames in ``buf`` (uint8): (count, bytes used).
+
+    ``ids``, ``extras``, ``sizes`` (k,) are the hot messages' ids, CRC extras and wire
+    sizes; row i of ``out`` (MAX_FRAMES, 3) gets frame i's start, its message's index in
+    them and its payload length. The run ends at the first frame that is not MAVLink 2
+    (0xFD), is flagged (signed or unknown incompat bits), is of another message, is longer
+    than its message's wire size, is cut short, or fails its CRC."""
+    n = len(buf)
+    pos = 0
+    count = 0
+    while count < out.shape[0]:
+        if n - pos < 10 + 2:
+            break
+        if buf[pos] != 0xFD or buf[pos + 2] != 0:
+            break
+        plen = np.int64(buf[pos + 1])
+        end = pos + 10 + plen + 2
+        if end > n:
+            break
+        msg_id = np.int64(buf[pos + 7]) | (np.int64(buf[pos + 8]) << 8) | (np.int64(buf[pos + 9]) << 16)
+        kind = -1
+        for j in range(ids.shape[0]):
+            if ids[j] == msg_id:
+                kind = j
+                break
+        if kind < 0 or plen > sizes[kind]:
+            break
+        crc = x25_crc(buf, pos + 1, pos + 10 + plen, extras[kind])
+        if crc != (np.int64(buf[end - 2]) | (np.int64(buf[end - 1]) << 8)):
+            break
+        out[count, 0] = pos
+        out[count, 1] = kind
+        out[count, 2] = plen
+        count += 1
+        pos = end
+    return count, pos
+
+
+# ------------------------------------------------------------------------------------------
+# layouts, from the generated classes
+
+
+def _wire_codes(msg_class) -> dict[str, tuple[str, int]]:
+    """Wire field name → (struct code, count), from the class's ``unpacker`` format."""
+    tokens = re.findall(r"(\d*)([a-zA-Z?])", msg_class.unpacker.format.lstrip("<>=!@"))
+    if len(tokens) != len(msg_class.ordered_fieldnames):
+        raise TypeError(f"{msg_class.__name__}: {len(tokens)} wire fields in its format, {len(msg_class.ordered_fieldnames)} names")
+    return {name: (code, int(n) if n else 1) for name, (n, code) in zip(msg_class.ordered_fieldnames, tokens)}
+
+
+def _getter(names) -> Callable:
+    """obj → a tuple of its attributes ``names`` (one name too)."""
+    get = operator.attrgetter(*names)
+    return get if len(names) > 1 else lambda obj: (get(obj),)
+
+
+def _default_value(code: str, count: int):
+    if code == "s":
+        return b""
+    zero = 0.0 if code in "fd" else 0
+    return [zero] * count if count > 1 else zero
+
+
+@dataclass(frozen=True)
+class Layout:
+    """One message's wire layout as pymavlink generated it.
+
+    ``fields`` gives, per name in ``fieldnames`` order, (first index in the unpacked tuple,
+    count): count 1 is a scalar, more an array (a list, as pymavlink decodes it); ``wire``
+    (name, count) in wire order; ``chars`` the names of char arrays (bytes, trailing NULs
+    dropped as pymavlink does)."""
+
+    cls: type
+    name: str
+    msg_id: int
+    crc_extra: int
+    size: int
+    unpacker: struct.Struct
+    fieldnames: tuple[str, ...]
+    fields: tuple[tuple[int, int], ...]
+    wire: tuple[tuple[str, int], ...]  # (name, count) in wire order, for packing
+    chars: frozenset[str]
+    plain: bool  # no arrays, no char arrays: each field one item of the unpacked tuple
+    pick: Callable | None  # for a plain message not in wire order: the items in field order
+    wire_values: Callable  # message → its field values in wire order (a tuple)
+    wire_items: tuple  # per wire field: None (one value), or value → its items, indexed as pymavlink's pack indexes them
+
+    @classmethod
+    def of(cls, msg_class) -> "Layout":
+        lengths = list(msg_class.lengths)
+        orders = list(msg_class.orders)
+        fields = []
+        for i, _name in enumerate(msg_class.fieldnames):
+            order = orders[i]
+            fields.append((sum(lengths[:order]), lengths[order]))
+        by_wire = _wire_codes(msg_class)
+        wire = tuple(zip(msg_class.ordered_fieldnames, lengths))
+        chars = frozenset(name for name, (code, _count) in by_wire.items() if code == "s")
+        plain = all(count == 1 for _start, count in fields) and not chars
+        starts = [start for start, _count in fields]
+        pick = None if not plain or starts == list(range(len(starts))) else operator.itemgetter(*starts)
+        return cls(msg_class, msg_class.msgname, int(msg_class.id), int(msg_class.crc_extra), msg_class.unpacker.size, msg_class.unpacker,
+                   tuple(msg_class.fieldnames), tuple(fields), wire, chars, plain, pick, _getter(msg_class.ordered_fieldnames),
+                   tuple(None if n == 1 or name in chars else operator.itemgetter(*range(n)) for name, n in wire))
+
+    def values(self, unpacked: tuple):
+        """The unpacked wire tuple → field values in ``fieldnames`` order, as pymavlink's
+        ``decode`` orders them (arrays as lists, char arrays without trailing NULs)."""
+        if self.plain:
+            return unpacked if self.pick is None else self.pick(unpacked)
+        out = []
+        for start, count in self.fields:
+            value = unpacked[start]
+            if isinstance(value, bytes):
+                out.append(value.rstrip(b"\x00"))
+            elif count == 1:
+                out.append(value)
+            else:
+                out.append(list(unpacked[start : start + count]))
+        return out
+
+
+LAYOUTS: tuple[Layout, ...] = tuple(Layout.of(dialect.mavlink_map[getattr(dialect, f"MAVLINK_MSG_ID_{name}")]) for name in HOT_MESSAGES)
+BY_NAME = {layout.name: layout for layout in LAYOUTS}
+_IDS = np.array([layout.msg_id for layout in LAYOUTS], dtype=np.int64)
+_EXTRAS = np.array([layout.crc_extra for layout in LAYOUTS], dtype=np.int64)
+_SIZES = np.array([layout.size for layout in LAYOUTS], dtype=np.int64)
+_ZEROS = bytes(max(_SIZES))
+_Header = dialect.MAVLink_header
+
+
+def _message(layout: Layout, msgbuf: bytearray, plen: int):
+    """The message pymavlink's ``decode`` makes of the whole, checked frame ``msgbuf``
+    (its constructor, then the same attributes set the same way)."""
+    if plen == layout.size:
+        unpacked = layout.unpacker.unpack_from(msgbuf, HEADER_LEN)
+    else:
+        unpacked = layout.unpacker.unpack(bytes(msgbuf[HEADER_LEN : HEADER_LEN + plen]) + _ZEROS[: layout.size - plen])
+    msg = layout.cls(*layout.values(unpacked))
+    msg._msgbuf = msgbuf
+    msg._payload = msgbuf[6:-CRC_LEN]  # as pymavlink slices it (from byte 6 of the header)
+    msg._crc = msgbuf[-2] | (msgbuf[-1] << 8)
+    msg._header = _Header(layout.msg_id, 0, msgbuf[3], plen, msgbuf[4], msgbuf[5], msgbuf[6])
+    return msg
+
+
+class PrefixDecoder:
+    """Decodes the leading fast-decodable frames of datagrams (:func:`scan_frames`)."""
+
+    def __init__(self) -> None:
+        self._rows = np.zeros((MAX_FRAMES, 3), dtype=np.int64)
+        #: frames decoded here so far
+        self.decoded = 0
+
+    def decode(self, datagram: bytes) -> tuple[list, int]:
+        """(the messages of the leading run of hot frames, bytes they take)."""
+        if len(datagram) < HEADER_LEN + CRC_LEN or datagram[0] != MAGIC_V2:
+            return [], 0
+        if type(datagram) is not bytes:
+            datagram = bytes(datagram)
+        count, used = scan_frames(datagram, _IDS, _EXTRAS, _SIZES, self._rows)
+        if not count:
+            return [], 0
+        self.decoded += count
+        rows = self._rows[:count].tolist()
+        whole = bytearray(datagram) if count > 1 else None
+        out = []
+        for start, kind, plen in rows:
+            end = start + HEADER_LEN + plen + CRC_LEN
+            msgbuf = whole[start:end] if whole is not None else bytearray(datagram[start:end])
+            out.append(_message(LAYOUTS[kind], msgbuf, plen))
+        return out, used
+
+
+def decode_packet(packet: bytes):
+    """The message of one whole packet if it is a fast-decodable frame filling ``packet``
+    exactly (what pymavlink's ``decode`` returns for it), else None (pymavlink's to decide)."""
+    if len(packet) < HEADER_LEN + CRC_LEN or packet[0] != MAGIC_V2 or len(packet) != HEADER_LEN + packet[1] + CRC_LEN:
+        return None
+    if type(packet) is not bytes:
+        packet = bytes(packet)
+    row = np.empty((1, 3), dtype=np.int64)
+    count, _used = scan_frames(packet, _IDS, _EXTRAS, _SIZES, row)
+    if not count:
+        return None
+    _start, kind, plen = row[0].tolist()
+    return _message(LAYOUTS[kind], bytearray(packet), plen)
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the kernels: a frame of each hot message."""
+    mav = dialect.MAVLink(None)
+    decoder = PrefixDecoder()
+    packets = [FAST_CLASSES[layout.name](*_defaults(layout)).pack(mav) for layout in LAYOUTS]
+    decoder.decode(b"".join(packets))
+    decode_packet(packets[0])
+
+
+def _defaults(layout: Layout) -> list:
+    by_wire = _wire_codes(layout.cls)
+    return [_default_value(*by_wire[name]) for name in layout.fieldnames]
+
+
+# ------------------------------------------------------------------------------------------
+# encode
+
+
+def _fast_pack(self, mav, force_mavlink1: bool = False) -> bytes:
+    """pymavlink's ``pack``, byte for byte and attribute for attribute, for an unsigned
+    MAVLink 2 packet; pymavlink's own when signing or MAVLink 1 is asked for."""
+    if force_mavlink1 or mav.signing.sign_outgoing or not _WIRE_V2:
+        return self._fast_layout.cls.pack(self, mav, force_mavlink1=force_mavlink1)
+    layout = self._fast_layout
+    values = layout.wire_values(self)
+    if layout.plain:
+        payload = layout.unpacker.pack(*values)
+    else:
+        args = []
+        for value, items in zip(values, layout.wire_items):
+            if items is None:
+                args.append(value)
+            else:
+                args.extend(items(value))
+        payload = layout.unpacker.pack(*args)
+    stripped = payload.rstrip(b"\x00")
+    plen = len(stripped) or 1  # MAVLink 2 drops trailing zeros, keeping one byte
+    payload = payload[:plen]
+    msg_id = layout.msg_id
+    seq, system, component = mav.seq, mav.srcSystem, mav.srcComponent
+    body = _header_struct.pack(MAGIC_V2, plen, 0, 0, seq, system, component, msg_id & 0xFFFF, msg_id >> 16) + payload
+    crc = packet_crc(body, layout.crc_extra)
+    packet = body + _crc_struct.pack(crc)
+    self._payload = payload
+    self._header = _Header(msg_id, 0, 0, plen, seq, system, component)
+    self._msgbuf = bytearray(packet)
+    self._crc = crc
+    return packet
+
+
+#: name → a subclass of the dialect's class whose ``pack`` is the fast encoder
+FAST_CLASSES: dict[str, type] = {
+    layout.name: type(f"Fast{layout.cls.__name__}", (layout.cls,), {"pack": _fast_pack, "_fast_layout": layout, "__doc__": layout.cls.__doc__})
+    for layout in LAYOUTS
+}
+
+
+def fast_message(name: str, *args, **kwargs):
+    """A message of hot type ``name`` built by pymavlink's constructor, with the fast ``pack``."""
+    return FAST_CLASSES[name](*args, **kwargs)
+
+
+__all__ = [
+    "BY_NAME", "FAST_CLASSES", "HOT_MESSAGES", "LAYOUTS", "Layout", "MAX_FRAMES", "PrefixDecoder", "decode_packet", "fast_message",
+    "packet_crc", "scan_frames", "warm_up", "x25_crc",
+]  # fmt: skip
