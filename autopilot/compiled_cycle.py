@@ -19,9 +19,14 @@ checked on the new estimate; when one is met the loop carries on along the reada
 from that estimate (the compiled law, allocation and commands are then dropped: they
 change nothing until taken).
 
-The samples the horizon passes go in as plain arrays (one row per sample: time, sensor
-slot, measurement), and so do the reference and the codec's memory: a compiled decoder of
-the sensor frames can fill them directly.
+Everything crosses as plain arrays. The samples wait in the filter's queue, an array of rows
+(time, arrival order, sensor slot, measurement) that both paths use; they arrive as rows too
+(:meth:`autopilot.estimation.NavigationFilter.push_rows`, accepted by a compiled twin of the
+readable ``push``), so a compiled decoder of the sensor frames can fill them directly. The
+reference and the codec's memory go in as arrays; the commands, the wrench asked and the
+estimate come back in one. The wrench of the commands, ``B f``, is left to numpy, as the
+readable path computes it: numpy's and numba's BLAS are different builds, and the filter
+predicts with that wrench, so it must be the same float to the last bit.
 """
 
 from __future__ import annotations
@@ -35,7 +40,7 @@ from autopilot.allocation import kernels as allocation_kernels
 from autopilot.allocation.commands import _encode
 from autopilot.control import kernels as law_kernels
 from autopilot.estimation import kernels as filter_kernels
-from autopilot.estimation.filter import Estimate, Health
+from autopilot.estimation.filter import Q_SLOT, Q_T, Q_Z, Estimate, Health
 from autopilot.linalg import all_finite
 from autopilot.model.kinematics import COS_THETA_MIN
 
@@ -44,27 +49,28 @@ LAW_COMPUTED_TORQUE, LAW_PD = 1, 2
 #: allocator kinds the kernel knows (``Allocator.compiled_form``)
 ALLOCATE_PSEUDO_INVERSE, ALLOCATE_PRIORITY = 1, 2
 
-# columns of a row of the samples the horizon has passed (``due``)
-DUE_T, DUE_SLOT, DUE_Z, DUE_NIS, DUE_OUTCOME = 0, 1, 2, 5, 6
-DUE_COLUMNS = 7
 #: outcome of a due sample: fused, gated, or not fit to fuse (a GPS fix below the surface)
 FUSED, GATED, INVALID = 0, 1, 2
 
 # entries of the filter's settings (``filter_settings``)
 F_STEP, F_PSD, F_GPS_DEPTH, F_SIGMA2, F_SIGMA = 0, 1, 7, 8, 9
-# the filter's clock (read and written): horizon time, output time (NaN: none), inputs [lo, hi)
-C_HORIZON, C_OUT_T, C_IN_LO, C_IN_HI = 0, 1, 2, 3
+# the filter's clock (read and written): horizon time, output time (NaN: none), inputs
+# [lo, hi), queue rows [head, tail), samples fused
+C_HORIZON, C_OUT_T, C_IN_LO, C_IN_HI, C_Q_HEAD, C_Q_TAIL, C_FUSED = 0, 1, 2, 3, 4, 5, 6
 # columns of sensor_info: is a GPS, is required, capability bit it keeps alive
 S_GPS, S_REQUIRED, S_CAPABILITY = 0, 1, 2
 #: capability bits, as :func:`autopilot.failsafes.capabilities` names them
 CAP_DEPTH, CAP_ATTITUDE, CAP_POSITION = 1, 2, 4
 CAPABILITY_NAMES = ((CAP_DEPTH, "depth"), (CAP_ATTITUDE, "attitude"), (CAP_POSITION, "position"))
 
-# the kernel's status word: health (2 bits), capabilities (3 bits), and whether the law's
-# or the allocator's input was unfit (the readable path then says why)
+# the kernel's status word: health (2 bits), capabilities (3 bits), whether the law's or
+# the allocator's input was unfit (the readable path then says why), the stale bits
 STATUS_HEALTH_MASK = 3
 STATUS_CAPS_SHIFT = 2
 STATUS_REFUSED = 1 << 5
+STATUS_STALE_SHIFT = 8
+#: the most sensors the compiled path takes (their stale bits share the status word)
+MAX_COMPILED_SENSORS = 48
 
 
 @njit(cache=True)
@@ -132,49 +138,63 @@ def _fuse(x, P, sensor, z):
 
 
 @njit(cache=True)
-def advance_filter(x, P, in_t, in_tau, clock, out_x, p, settings, sensors, sensor_info, t_now, horizon, due, n_due, stale):
-    """The filter's ``advance(t_now)`` after its queue gave up the ``n_due`` samples up to
-    ``horizon`` (rows of ``due``, in fusion order): fuse each (its NIS and outcome written
-    into its row), predict to the horizon, drop the inputs before it, predict the output.
+def advance_filter(x, P, in_t, in_tau, clock, out_x, p, settings, sensors, sensor_info, timeouts, last_seen, q, t_now, horizon, fused):
+    """The filter's ``advance(t_now)``: fuse the queued samples (rows of ``q`` from
+    ``clock[C_Q_HEAD]`` to ``clock[C_Q_TAIL]``) up to ``horizon`` in queue order, each one's
+    [slot, NIS, outcome] written into a row of ``fused``; predict to the horizon, drop the
+    inputs before it, predict the output to ``t_now``; the staleness watch.
 
     ``x`` (12) and ``P`` (12 × 12) are written in place, and so is ``clock``; ``out_x`` (12)
-    takes the output prediction. ``stale`` (bool per sensor slot) is the staleness watch of
-    this period. Returns (health, capability bits).
+    takes the output prediction. Returns (health, capability bits, stale bits).
     """
     t_h = clock[C_HORIZON]
     lo = int(clock[C_IN_LO])
     hi = int(clock[C_IN_HI])
     out_t = clock[C_OUT_T]
+    head = int(clock[C_Q_HEAD])
+    tail = int(clock[C_Q_TAIL])
     step = settings[F_STEP]
     psd = settings[F_PSD : F_PSD + 6]
     xs = x.copy()
     Ps = P.copy()
-    for k in range(n_due):
-        t_s = due[k, DUE_T]
-        slot = int(due[k, DUE_SLOT])
+    k = 0
+    while head < tail and q[head, Q_T] <= horizon:
+        t_s = q[head, Q_T]
+        slot = int(q[head, Q_SLOT])
         sensor = sensors[slot]
-        z = due[k, DUE_Z : DUE_Z + 3].copy()
+        m = int(sensor[1])
+        z = q[head, Q_Z : Q_Z + 3].copy()
+        head += 1
+        fused[k, 0] = slot
         out_t = np.nan  # the horizon's past changes: predict the output afresh
         if sensor_info[slot, S_GPS] == 0 and t_s > t_h:
             i = _one_segment(in_t, lo, hi, t_h, t_s)
             if i >= 0:  # one held wrench: the predict and the update of one compiled call
-                m = int(sensor[1])
                 xs, Ps, nis, accepted = filter_kernels.predict_and_update_packed(xs, Ps, t_h, t_s, in_tau[i], settings, p, sensor, z[:m].copy())
                 t_h = t_s
-                due[k, DUE_NIS] = nis
-                due[k, DUE_OUTCOME] = FUSED if accepted else GATED
+                fused[k, 1] = nis
+                fused[k, 2] = FUSED if accepted else GATED
+                k += 1
                 continue
         xs, Ps, t_h = _predict_to(xs, Ps, t_h, t_s, in_t, in_tau, lo, hi, step, psd, p)
         if sensor_info[slot, S_GPS] != 0 and not (xs[2] <= settings[F_GPS_DEPTH]):
-            due[k, DUE_NIS] = np.nan
-            due[k, DUE_OUTCOME] = INVALID  # no GPS fix below the surface
+            fused[k, 1] = np.nan
+            fused[k, 2] = INVALID  # no GPS fix below the surface
+            k += 1
             continue
         xs, Ps, nis, accepted = _fuse(xs, Ps, sensor, z)
-        due[k, DUE_NIS] = nis
-        due[k, DUE_OUTCOME] = FUSED if accepted else GATED
+        fused[k, 1] = nis
+        fused[k, 2] = FUSED if accepted else GATED
+        k += 1
+    if head == tail:
+        head = tail = 0
     xs, Ps, t_h = _predict_to(xs, Ps, t_h, horizon, in_t, in_tau, lo, hi, step, psd, p)
     while lo + 1 < hi and in_t[lo + 1] <= t_h:
         lo += 1
+    stale_bits = 0
+    for s in range(timeouts.shape[0]):
+        if t_now - last_seen[s] > timeouts[s]:
+            stale_bits |= 1 << s
     if out_t == out_t and out_t <= t_now:  # carried forward while no fusion changed the past
         out = filter_kernels.predict_over_inputs(out_x, in_t, in_tau, lo, hi, out_t, t_now, step, p)
     else:
@@ -185,17 +205,20 @@ def advance_filter(x, P, in_t, in_tau, clock, out_x, p, settings, sensors, senso
     clock[C_HORIZON] = t_h
     clock[C_OUT_T] = t_now
     clock[C_IN_LO] = lo
-    return _health(out, Ps, stale, sensor_info, settings[F_SIGMA2]), _capabilities(xs, Ps, stale, sensor_info, settings[F_SIGMA])
+    clock[C_Q_HEAD] = head
+    clock[C_Q_TAIL] = tail
+    clock[C_FUSED] = k
+    return _health(out, Ps, stale_bits, sensor_info, settings[F_SIGMA2]), _capabilities(xs, Ps, stale_bits, sensor_info, settings[F_SIGMA]), stale_bits
 
 
 @njit(cache=True)
-def _health(x_out, P, stale, sensor_info, sigma2):
+def _health(x_out, P, stale_bits, sensor_info, sigma2):
     """``NavigationFilter.health`` on the output prediction and the horizon's covariance."""
     if not (all_finite(x_out) and all_finite(P)):
         return 2
     degraded = False
-    for s in range(stale.shape[0]):
-        if stale[s]:
+    for s in range(sensor_info.shape[0]):
+        if stale_bits >> s & 1:
             if sensor_info[s, S_REQUIRED] != 0:
                 return 2
             degraded = True
@@ -205,14 +228,14 @@ def _health(x_out, P, stale, sensor_info, sigma2):
 
 
 @njit(cache=True)
-def _capabilities(x_h, P, stale, sensor_info, sigma):
+def _capabilities(x_h, P, stale_bits, sensor_info, sigma):
     """:func:`autopilot.failsafes.capabilities` as bits: a sensor-backed capability while one
     of its sensors is not stale, position while the horizontal sigma is within its bound."""
     if not (all_finite(x_h) and all_finite(P)):
         return 0
     caps = 0
-    for s in range(stale.shape[0]):
-        if not stale[s]:
+    for s in range(sensor_info.shape[0]):
+        if not stale_bits >> s & 1:
             caps |= sensor_info[s, S_CAPABILITY]
     if math.sqrt(max(P[0, 0], P[1, 1])) <= sigma:
         caps |= CAP_POSITION
@@ -255,7 +278,7 @@ def allocate(kind, tau, P_alloc, dofs, B, f_min, f_max, B_rows, level_of_row, we
 
 @njit(cache=True)
 def cycle_kernel(
-    x, P, in_t, in_tau, clock, out_x, p, settings, sensors, sensor_info, t_now, horizon, due, n_due, stale,
+    x, P, in_t, in_tau, clock, out_x, p, settings, sensors, sensor_info, timeouts, last_seen, q, t_now, horizon, fused,
     eta_d, eta_dot_d, eta_ddot_d, law_kind, law_gains, law_indices, law_p,
     alloc_kind, alloc_P, dofs, B, f_min, f_max, B_rows, level_of_row, weights, max_iter,
     codec_memory, dt, per_thruster, tables, lengths, armed, result,
@@ -264,8 +287,8 @@ def cycle_kernel(
     the codec. ``result`` takes [output prediction (12), wrench asked (6), forces (n),
     pulses (n), saturated (n, 0 or 1)]; returns the status word (health, capabilities,
     refused)."""
-    health, caps = advance_filter(x, P, in_t, in_tau, clock, out_x, p, settings, sensors, sensor_info, t_now, horizon, due, n_due, stale)
-    status = health | (caps << STATUS_CAPS_SHIFT)
+    health, caps, stale_bits = advance_filter(x, P, in_t, in_tau, clock, out_x, p, settings, sensors, sensor_info, timeouts, last_seen, q, t_now, horizon, fused)
+    status = health | (caps << STATUS_CAPS_SHIFT) | (stale_bits << STATUS_STALE_SHIFT)
     n = f_min.shape[0]
     result[0:12] = out_x
     tau = law_wrench(law_kind, out_x[0:6], out_x[6:12], eta_d, eta_dot_d, eta_ddot_d, law_gains, law_indices, law_p)
@@ -318,87 +341,74 @@ class CompiledCycle:
         # the standard deviation with sigma: both as the readable path does
         sigma = config.position_sigma_degraded_m
         self.settings = np.concatenate((nav._settings, [config.gps_max_depth_m, sigma**2, sigma]))
-        self.stale = np.zeros(len(specs), dtype=np.bool_)
-        self.due = np.zeros((16, DUE_COLUMNS))
-        self.clock = np.zeros(4)
+        self.timeouts = np.array([s.timeout_s for s in specs], dtype=np.float64)
+        self.fused = np.zeros((16, 3))
+        self.clock = np.zeros(7)
         layout = actuation.layout
         self.n = layout.n
         self.result = np.zeros(18 + 3 * layout.n)
-        self._B = np.ascontiguousarray(layout.B)
         codec = actuation.codec
         self._codec = (codec._per_thruster, codec._tables, codec._lengths)
         self.allocator = actuation.allocator.compiled_form()
         #: capability bits → the frozenset the failsafes use
         self.capability_sets = tuple(frozenset(name for bit, name in CAPABILITY_NAMES if bits & bit) for bits in range(8))
-
-    def _pop_due(self, horizon: float) -> int:
-        """Take the samples up to ``horizon`` off the filter's queue, in its order, into ``due``."""
-        import heapq
-
-        queue = self.navigation._queue
-        n = 0
-        while queue and queue[0][0] <= horizon:
-            t_s, _, sample, z = heapq.heappop(queue)
-            if n == self.due.shape[0]:
-                self.due = np.concatenate((self.due, np.zeros_like(self.due)))
-            row = self.due[n]
-            row[DUE_T] = t_s
-            row[DUE_SLOT] = self._slot[sample.sensor]
-            row[DUE_Z : DUE_Z + z.shape[0]] = z
-            n += 1
-        return n
+        self._healths = (Health.OK, Health.DEGRADED, Health.UNHEALTHY)
 
     def run(self, t_now: float, reference, law_form, armed: bool, codec_memory: np.ndarray, step_s: float):
         """Advance the filter to ``t_now`` and compute the law, allocation and commands for
-        ``reference`` (the mode's :class:`~autopilot.reference.ReferenceSample`).
+        ``reference`` (the mode's :class:`~autopilot.reference.ReferenceSample`). The caller
+        has checked ``t_now`` (finite, not before the filter's newest time).
 
         Returns (estimate, status, result): ``result`` as :func:`cycle_kernel` fills it
-        (a view on this object's buffer, valid until the next call)."""
+        (this object's buffer, valid until the next call)."""
         nav = self.navigation
-        config = nav.config
         nav._newest = t_now
-        horizon = max(nav._t, t_now - config.fusion_delay_s)
-        n_due = self._pop_due(horizon)
-        last_seen = nav._last_seen
-        stale = self.stale
-        for slot, (name, counters, timeout_s, _) in enumerate(nav._watch):
-            flag = t_now - last_seen[name] > timeout_s
-            counters.stale = flag
-            stale[slot] = flag
+        horizon = max(nav._t, t_now - nav.config.fusion_delay_s)
+        if nav._q_tail - nav._q_head > self.fused.shape[0]:
+            self.fused = np.zeros((2 * (nav._q_tail - nav._q_head), 3))
         ekf = nav._ekf
         clock = self.clock
         clock[C_HORIZON] = nav._t
         clock[C_OUT_T] = np.nan if nav._out_t is None else nav._out_t
         clock[C_IN_LO] = nav._in_lo
         clock[C_IN_HI] = nav._in_hi
+        clock[C_Q_HEAD] = nav._q_head
+        clock[C_Q_TAIL] = nav._q_tail
         law_kind, law_gains, law_indices, law_p = law_form
         a = self.allocator
         per_thruster, tables, lengths = self._codec
+        fused = self.fused
         status = cycle_kernel(
             ekf.x, ekf.P, nav._in_t, nav._in_tau, clock, nav._out_x, nav._packed, self.settings, self.sensors, self.sensor_info,
-            t_now, horizon, self.due, n_due, stale,
+            self.timeouts, nav._last_seen, nav._q, t_now, horizon, fused,
             reference.eta, reference.eta_dot, reference.eta_ddot, law_kind, law_gains, law_indices, law_p,
             a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7], a[8], a[9],
             codec_memory, step_s, per_thruster, tables, lengths, armed, self.result,
         )
         nav._t = float(clock[C_HORIZON])
         nav._in_lo = int(clock[C_IN_LO])
+        nav._q_head = int(clock[C_Q_HEAD])
+        nav._q_tail = int(clock[C_Q_TAIL])
         nav._out_t = t_now
-        due = self.due
         counters = self._counters
-        for k in range(n_due):
-            c = counters[int(due[k, DUE_SLOT])]
-            outcome = due[k, DUE_OUTCOME]
+        for k in range(int(clock[C_FUSED])):
+            c = counters[int(fused[k, 0])]
+            outcome = fused[k, 2]
             if outcome == INVALID:
                 c.invalid += 1
                 continue
-            c.nis.append(float(due[k, DUE_NIS]))
+            c.nis.append(float(fused[k, 1]))
             if outcome == FUSED:
                 c.fused += 1
             else:
                 c.gated += 1
+        stale_bits = status >> STATUS_STALE_SHIFT
+        if stale_bits != nav._stale_bits:
+            for slot, c in enumerate(counters):
+                c.stale = bool(stale_bits >> slot & 1)
+            nav._stale_bits = stale_bits
         x_out = self.result[0:12].copy()
-        estimate = Estimate(t_now, x_out[0:6], x_out[6:12], nav._t, ekf.x.copy(), ekf.P.copy(), Health(status & STATUS_HEALTH_MASK))
+        estimate = Estimate(t_now, x_out[0:6], x_out[6:12], nav._t, ekf.x.copy(), ekf.P.copy(), self._healths[status & STATUS_HEALTH_MASK])
         return estimate, status, self.result
 
     def capabilities(self, status: int) -> frozenset[str]:

@@ -38,6 +38,12 @@ class Transit:
     t0: float
     duration_s: float
 
+    def __post_init__(self) -> None:
+        # the move itself, position and heading (roll and pitch are held): once, not per sample
+        delta = self.end - self.start
+        delta[3:5] = 0.0
+        object.__setattr__(self, "_delta", delta)
+
     @classmethod
     def plan(cls, start: np.ndarray, end: np.ndarray, t0: float, *, speed_m_s: float, yaw_rate_rad_s: float, min_duration_s: float = 1.0) -> "Transit":
         start = np.array(start, dtype=np.float64)
@@ -57,8 +63,7 @@ class Transit:
         s = u**3 * (10.0 + u * (-15.0 + 6.0 * u))
         ds = u**2 * (30.0 + u * (-60.0 + 30.0 * u)) / T
         dds = u * (60.0 + u * (-180.0 + 120.0 * u)) / (T * T)
-        delta = self.end - self.start
-        delta[3:5] = 0.0
+        delta = self._delta
         eta = self.start + s * delta
         eta[3:5] = self.end[3:5]
         eta[5] = math.atan2(math.sin(eta[5]), math.cos(eta[5]))

@@ -36,7 +36,7 @@ from autopilot import failsafes
 from autopilot.allocation import Allocator, ThrusterLayout
 from autopilot.allocation.ardusub_mixer import ArduSubMixer, demands_from_rc, manual_control_units, mixer_param_defaults, pilot_settings, rc_from_sticks
 from autopilot.allocation.commands import CommandCodec, ThrusterCommands
-from autopilot.compiled_cycle import STATUS_REFUSED, CompiledCycle
+from autopilot.compiled_cycle import CAPABILITY_NAMES, MAX_COMPILED_SENSORS, STATUS_CAPS_SHIFT, STATUS_REFUSED, CompiledCycle
 from autopilot.control import VehicleState
 from autopilot.control.base import AXES, ControlLaw
 from autopilot.control.gains import MatchedDynamics
@@ -196,7 +196,9 @@ class Autopilot:
         self.arming_checks: list[Callable[[], str | None]] = []
         #: the path the latest cycle took ("compiled" or "readable"; None before the first)
         self.last_path: str | None = None
-        self._law_forms: dict[tuple[str, tuple[str, ...]], tuple | None] = {}
+        self._law_forms: dict[tuple[str, ...], tuple | None] = {}  # by the mode's axes, for the current parameters
+        self._cause_latches = tuple(self.failsafes[name] for name in ("gcs", "ekf", "sensors"))
+        self._needs_bits = {mode: sum(bit for bit, name in CAPABILITY_NAMES if name in MODE_NEEDS[mode]) for mode in Mode}
         self.cycle_path = cycle_path
 
     # ----------------------------------------------------------------------------------
@@ -344,8 +346,17 @@ class Autopilot:
         """Sensor samples that arrived (by ``arrived_t``, control time) since the last cycle."""
         if self.navigation is None:
             return
+        if self._compiled is not None:  # the compiled acceptance: the same outcomes and counts
+            self.navigation.push_many(samples, arrived_t)
+            return
         for sample in samples:
             self.navigation.push(sample, arrived_t)
+
+    def push_rows(self, rows: np.ndarray, n: int, arrived_t: float | None = None) -> None:
+        """:meth:`push` for samples given as rows of plain numbers (the filter's
+        :meth:`~autopilot.estimation.NavigationFilter.push_rows`)."""
+        if self.navigation is not None:
+            self.navigation.push_rows(rows, n, arrived_t)
 
     def cycle(self, t: float, *, state: VehicleState | None = None, link_t: float | None = None) -> CycleOutput:
         """One control period at time ``t``: estimate, failsafes, reference, law, commands.
@@ -429,6 +440,8 @@ class Autopilot:
         nav, act = self.navigation, self.actuation
         if nav is None or act is None or nav.config.backend != "compiled" or act.allocator.compiled_form() is None:
             return None
+        if len(nav.config.sensors) > MAX_COMPILED_SENSORS:  # their stale bits share one int64 status word
+            return None
         return CompiledCycle(nav, act)
 
     def compiled_cover(self, t: float, link_t: float | None = None) -> str | None:
@@ -438,16 +451,15 @@ class Autopilot:
             if self.cycle_path == "readable":
                 return "the readable path is forced"
             return "no compiled twin for this estimator and allocator"
-        nav = self.navigation
-        if not (math.isfinite(t) and t >= nav._newest):
+        if not (math.isfinite(t) and t >= self.navigation._newest):
             return "time not after the filter's newest (the readable path says why)"
         axes = self._mode_axes[self.mode]
         if not axes:
             return f"no law in {self.mode.name}"
-        if any(self.failsafes[name].cause_present for name in ("gcs", "ekf", "sensors")):
+        gcs, ekf, sensors = self._cause_latches
+        if gcs.cause_present or ekf.cause_present or sensors.cause_present:
             return "a failsafe cause is present"
-        silence = failsafes.heartbeat_silence(link_t, self._gcs_last_heartbeat)
-        if silence is not None and silence > self.params["FS_GCS_TIMEOUT"]:
+        if link_t is not None and self._gcs_last_heartbeat is not None and link_t - self._gcs_last_heartbeat > self.params["FS_GCS_TIMEOUT"]:
             return "ground-station heartbeat lost"
         if self._mode_memory.entered_t is None:
             return f"first cycle of {self.mode.name}"
@@ -456,10 +468,11 @@ class Autopilot:
         return None
 
     def _law_form(self, axes: tuple[str, ...]) -> tuple | None:
-        law, key = self.law(axes)
-        if key not in self._law_forms:
-            self._law_forms[key] = law.compiled_form()
-        return self._law_forms[key]
+        form = self._law_forms.get(axes, False)
+        if form is False:  # the parameters changed since (the cache is cleared with the laws')
+            law, _ = self.law(axes)
+            form = self._law_forms[axes] = law.compiled_form()
+        return form
 
     def _compiled_cycle(self, t: float, link_t: float | None) -> CycleOutput | Estimate | None:
         """The period through :mod:`autopilot.compiled_cycle`: its CycleOutput; or the new
@@ -480,7 +493,8 @@ class Autopilot:
         armed = self.armed
         estimate, status, result = compiled.run(t, ahead.reference, self._law_form(axes), armed, self._codec_memory, self.step_s)
         self._capabilities = compiled.capabilities(status)
-        if status & STATUS_REFUSED or estimate.health == Health.UNHEALTHY or failsafes.missing(self.mode, self._capabilities):
+        caps_bits = (status >> STATUS_CAPS_SHIFT) & 7
+        if status & STATUS_REFUSED or estimate.health == Health.UNHEALTHY or self._needs_bits[self.mode] & ~caps_bits:
             return estimate
         state = VehicleState(estimate.eta_ned, estimate.nu_body)
         self._state = state
@@ -496,7 +510,7 @@ class Autopilot:
             tau = np.zeros(6)
             self._codec_memory = act.codec.initial_memory()
         tau_commanded = act.layout.B @ commands.forces_n
-        self.navigation.set_input(t, tau_commanded)
+        self.navigation._record_input(t, tau_commanded)
         events, self._pending = tuple(self._pending), []
         reached, self._reached = tuple(self._reached), []
         self.last = CycleOutput(t, self.mode, armed, state, estimate, ahead.reference, tau, tau_commanded, commands, saturated, events, reached)

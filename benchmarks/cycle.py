@@ -9,10 +9,11 @@ actuator message), at 100 and 400 Hz, on the BlueROV2 Heavy survey (8 × T200, f
 EKF) and on seed path 1 through six T200 (the allocator saturates: the priority QP runs).
 
 Each path's stages are timed by wrapping the calls that make them up: on the readable path
-the estimator's ``advance``, the failsafes (capabilities and checks), the mode and the law,
-the allocator, the codec and the filter's ``set_input``; on the compiled path the mode's
-reference (Python), the one compiled call, the filter's bookkeeping around it (Python) and
-the rest of the cycle. Medians per period, after the first two seconds.
+the samples' ``push``, the estimator's ``advance``, the failsafes (capabilities and checks),
+the mode and the law, the allocator, the codec and the filter's ``set_input``, and the rest;
+on the compiled path the samples' compiled acceptance (``push_many``), the mode's reference
+(Python), the one compiled call, the filter's bookkeeping around it (Python) and the rest
+(the loop's checks and the outputs). Medians per period, after the first two seconds.
 """
 
 from __future__ import annotations
@@ -76,12 +77,13 @@ def _fly(name: str, rate_hz: int, duration_s: float, *, staged: bool):
     readable = build_autopilot(scenario, "computed-torque")
     readable.cycle_path = "readable"
     compiled = build_autopilot(scenario, "computed-torque")
-    readable_stages = _Stages(("estimator", "failsafes", "mode + law", "allocator", "codec", "set_input"))
-    compiled_stages = _Stages(("reference (mode)", "compiled call", "filter bookkeeping", "outputs"))
+    readable_stages = _Stages(("push", "estimator", "failsafes", "mode + law", "allocator", "codec", "set_input"))
+    compiled_stages = _Stages(("push", "reference (mode)", "compiled call", "filter bookkeeping", "outputs"))
     original_kernel = compiled_cycle.cycle_kernel
     if staged:
         r = readable_stages
         nav = readable.navigation
+        r.wrap(nav, "push", "push")
         r.wrap(nav, "advance", "estimator")
         r.wrap(readable, "_update_capabilities", "failsafes")
         r.wrap(readable, "_check_failsafes", "failsafes")
@@ -90,6 +92,7 @@ def _fly(name: str, rate_hz: int, duration_s: float, *, staged: bool):
         r.wrap(readable.actuation.codec, "encode", "codec")
         r.wrap(nav, "set_input", "set_input")
         c = compiled_stages
+        c.wrap(compiled.navigation, "push_many", "push")
         c.wrap(compiled_cycle, "cycle_kernel", "compiled call")
         c.wrap(compiled._compiled, "run", "filter bookkeeping")  # minus the compiled call, below
         for mode in compiled._modes.values():

@@ -21,6 +21,9 @@ latency, so out of order across sensors. The filter runs on a *delayed horizon*
 samples wait in a queue and are fused in time order once the horizon passes them, with the
 inputs recorded for that interval; a sample older than the horizon when it arrives, or not
 newer than the last one of its sensor (a duplicate), is dropped and counted as ``late``.
+The queue is an array of rows in fusion order (time, then arrival), so that the compiled
+cycle (:mod:`autopilot.compiled_cycle`) fuses from it too, and samples may arrive as rows
+of plain numbers (:meth:`NavigationFilter.push_rows`, the compiled twin of :meth:`push`).
 No prediction ever runs with dt <= 0. The estimate handed to the control law is the horizon
 state predicted forward to now through the recorded inputs (state and covariance; this
 output prediction is not fed back).
@@ -37,7 +40,6 @@ from __future__ import annotations
 
 import bisect
 import enum
-import heapq
 import math
 from dataclasses import dataclass
 
@@ -76,9 +78,23 @@ SAMPLE_KIND = {
 }
 
 
+#: the measurement values of a sample, by kind (pressure and imu apart)
+_VALUES = {
+    "ahrs": lambda s: s.rpy_rad,
+    "gyro": lambda s: s.rates_body,
+    "dvl": lambda s: s.velocity_body,
+    "usbl": lambda s: s.position_ned,
+    "gps": lambda s: s.north_east,
+}
+
+
 #: a sample may be stamped at most this far ahead of the newest time the filter has seen (s):
 #: sensors run a little ahead of the loop's clock, not by more
 MAX_FUTURE_S = 1.0
+
+# columns of the queue's rows: measurement time, arrival order, sensor slot, measurement (3)
+Q_T, Q_SEQ, Q_SLOT, Q_Z = 0, 1, 2, 3
+QUEUE_COLUMNS = 6
 
 
 class EstimatorError(AuvbridgeError, ValueError):
@@ -156,7 +172,10 @@ class NavigationFilter:
         self._ekf.P = np.diag(np.asarray(config.initial_sigma, dtype=np.float64) ** 2)
         self._t = float(t0)  # the horizon: time of x and P
         self._newest = float(t0)  # the newest time the filter was advanced to
-        self._queue: list[tuple[float, int, Sample, np.ndarray]] = []
+        # the queue: samples accepted, waiting for the horizon, in fusion order (time, then
+        # arrival); live rows [_q_head, _q_tail) of [t, seq, sensor slot, z (3)]
+        self._q = np.zeros((64, QUEUE_COLUMNS))
+        self._q_head, self._q_tail = 0, 0
         self._seq = 0
         # the wrenches applied, from the horizon on: times (s) and wrenches in [_in_lo, _in_hi)
         self._in_t = np.empty(256)
@@ -167,9 +186,20 @@ class NavigationFilter:
         self._out_t: float | None = None
         self._out_x = np.zeros(12)
         self.counters: dict[str, SensorCounters] = {s.name: SensorCounters() for s in config.sensors}
-        self._last_seen: dict[str, float] = {s.name: float(t0) for s in config.sensors}
-        # (name, counters, timeout, required) per sensor: the staleness watch of every advance
-        self._watch = [(s.name, self.counters[s.name], s.timeout_s, s.required) for s in config.sensors]
+        # per sensor slot (the order of config.sensors): its name, measurement size, newest
+        # measurement time accepted, and when a valid sample last arrived
+        self._names = tuple(s.name for s in config.sensors)
+        self._slot = {name: i for i, name in enumerate(self._names)}
+        self._z_size = tuple(len(s.indices) for s in config.sensors)
+        self._last_t = np.full(len(self._names), -math.inf)
+        self._last_seen = np.full(len(self._names), float(t0))
+        # (slot, counters, timeout, required) per sensor: the staleness watch of every advance
+        self._watch = [(i, self.counters[s.name], s.timeout_s, s.required) for i, s in enumerate(config.sensors)]
+        #: the staleness flags as bits (slot i: bit i) as the counters hold them; -1 unknown
+        self._stale_bits = -1
+        self._counter_list = [self.counters[name] for name in self._names]
+        self._kinds = np.array([kernels.KIND_CODES[s.kind] for s in config.sensors], dtype=np.int64)
+        self._rows = np.zeros((16, kernels.ROW_COLUMNS))
         self._accel_psd = np.asarray(config.accel_psd, dtype=np.float64)
         self._gates = {s.name: float(chi2.ppf(config.gate_probability, len(s.indices))) for s in config.sensors if s.indices}
         self._H = {s.name: _selection(s.indices) for s in config.sensors}
@@ -219,6 +249,21 @@ class NavigationFilter:
         self._in_tau[self._in_hi] = tau
         self._in_hi += 1
 
+    def _record_input(self, t: float, tau_body: np.ndarray) -> None:
+        """:meth:`set_input` for the compiled cycle, whose wrench is six finite float64s (the
+        wrench of commands within their limits) at the time of the cycle just made."""
+        hi = self._in_hi
+        last = self._in_t[hi - 1]
+        if not t > last or (self._out_t is not None and t < self._out_t):
+            self.set_input(t, tau_body)  # the rarer cases, and what it refuses
+            return
+        if hi == self._in_t.shape[0]:
+            self._compact_inputs()
+            hi = self._in_hi
+        self._in_t[hi] = t
+        self._in_tau[hi] = tau_body
+        self._in_hi = hi + 1
+
     def _compact_inputs(self) -> None:
         lo, hi = self._in_lo, self._in_hi
         n = hi - lo
@@ -234,9 +279,129 @@ class NavigationFilter:
         accepted = self._accept(sample, arrived_t)
         if isinstance(accepted, str):
             return accepted
-        heapq.heappush(self._queue, (sample.t, self._seq, sample, accepted))
-        self._seq += 1
+        self._enqueue(sample.t, self._slot[sample.sensor], accepted)
         return "queued"
+
+    def push_many(self, samples, arrived_t: float | None = None) -> None:
+        """:meth:`push` for each of ``samples`` in order, through the compiled acceptance
+        (:meth:`push_rows`) where a sample is well formed: the same outcomes and counts."""
+        if arrived_t is not None and not math.isfinite(arrived_t):
+            for sample in samples:
+                self.push(sample, arrived_t)
+            return
+        rows = self._rows
+        n = 0
+        for sample in samples:
+            if n == rows.shape[0] or not self._fill_row(rows[n], sample):
+                self.push_rows(rows, n, arrived_t)
+                n = 0
+                if not self._fill_row(rows[0], sample):
+                    self.push(sample, arrived_t)  # not of a form the rows carry: the readable push says why
+                    continue
+            n += 1
+        self.push_rows(rows, n, arrived_t)
+
+    def _fill_row(self, row: np.ndarray, sample: Sample) -> bool:
+        """Write ``sample`` into a sample row (see :meth:`push_rows`); False where the row
+        cannot carry it as it is (an unknown sensor, a time or a value that is not a float)."""
+        kind = SAMPLE_KIND.get(type(sample))
+        spec = self.config.by_name.get(getattr(sample, "sensor", None))
+        t = sample.t
+        if kind is None or spec is None or spec.kind != kind or not isinstance(t, (int, float)):
+            return False
+        slot = self._slot[spec.name]
+        row[kernels.R_SLOT] = slot
+        row[kernels.R_T] = t
+        row[kernels.R_VALID] = 1.0
+        if kind == "imu":
+            return True
+        if kind == "pressure":
+            p = sample.pressure_pa
+            if not isinstance(p, (int, float)):
+                return False
+            row[kernels.R_VALUES] = p
+            return True
+        values = _VALUES[kind](sample)
+        if not (isinstance(values, np.ndarray) and values.dtype == np.float64 and values.shape == (self._z_size[slot],)):
+            return False
+        row[kernels.R_VALUES : kernels.R_VALUES + values.shape[0]] = values
+        if kind == "dvl":
+            valid = sample.valid
+            if not isinstance(valid, (bool, np.bool_)):
+                return False
+            row[kernels.R_VALID] = 1.0 if valid else 0.0
+        return True
+
+    def push_rows(self, rows: np.ndarray, n: int, arrived_t: float | None = None) -> None:
+        """:meth:`push` for ``n`` samples given as rows of plain numbers, in order (what a
+        compiled decoder of the sensor frames can fill directly): ``rows`` (>= n, 7) of
+        [sensor slot (index into ``config.sensors``), measurement time (s), values (3), valid,
+        outcome]. Values are Pa for pressure, [roll, pitch, yaw] rad, body rates rad/s, DVL
+        body velocity m/s (valid: bottom lock, 1 or 0), USBL NED position m, GPS [north,
+        east] m (the rest 0). Each row's outcome (``kernels.OUTCOMES``) is written into it."""
+        if not (isinstance(rows, np.ndarray) and rows.dtype == np.float64 and rows.ndim == 2 and rows.shape[1] == kernels.ROW_COLUMNS):
+            raise TypeError(f"sample rows must be a float64 array of {kernels.ROW_COLUMNS} columns, got {getattr(rows, 'shape', type(rows))}")
+        if not 0 <= n <= rows.shape[0]:
+            raise ValueError(f"{n} rows asked of an array of {rows.shape[0]}")
+        if n == 0:
+            return
+        if self._q_tail + n > self._q.shape[0]:
+            self._compact_queue(n)
+        self._q_tail, self._seq = kernels.accept_rows(
+            rows, n, self._kinds, self._q, self._q_head, self._q_tail, self._seq, self._last_t, self._last_seen,
+            self._t, self._newest, math.nan if arrived_t is None else float(arrived_t), self.config.surface_pressure_pa,
+            self.config.water_density_kg_m3 * GRAVITY, MAX_FUTURE_S,
+        )
+        names, counters, last_t = self._names, self._counter_list, self._last_t
+        for k in range(n):
+            outcome = rows[k, kernels.R_OUTCOME]
+            if outcome == kernels.QUEUED or outcome == kernels.UNUSED:
+                slot = int(rows[k, kernels.R_SLOT])
+                c = counters[slot]
+                c.last_t = float(last_t[slot])
+                if outcome == kernels.UNUSED:
+                    c.unused += 1
+            elif outcome == kernels.UNKNOWN:
+                self.unknown_sensor_samples += 1
+            else:
+                c = counters[int(rows[k, kernels.R_SLOT])]
+                if outcome == kernels.INVALID:
+                    c.invalid += 1
+                elif outcome == kernels.LATE:
+                    c.late += 1
+                else:
+                    c.future += 1
+
+    def _enqueue(self, t: float, slot: int, z: np.ndarray) -> None:
+        """Put a measurement in the queue after every queued one not later than it."""
+        if self._q_tail == self._q.shape[0]:
+            self._compact_queue(1)
+        q, head, tail = self._q, self._q_head, self._q_tail
+        pos = tail
+        while pos > head and q[pos - 1, Q_T] > t:
+            pos -= 1
+        q[pos + 1 : tail + 1] = q[pos:tail]
+        q[pos] = 0.0
+        q[pos, Q_T], q[pos, Q_SEQ], q[pos, Q_SLOT] = t, self._seq, slot
+        q[pos, Q_Z : Q_Z + len(z)] = z
+        self._q_tail = tail + 1
+        self._seq += 1
+
+    def _compact_queue(self, room: int) -> None:
+        """Move the live rows to the front, and grow the queue until ``room`` more fit."""
+        head, tail = self._q_head, self._q_tail
+        n = tail - head
+        cap = self._q.shape[0]
+        while n + room > cap // 2:
+            cap *= 2
+        q = np.zeros((cap, QUEUE_COLUMNS))
+        q[:n] = self._q[head:tail]
+        self._q, self._q_head, self._q_tail = q, 0, n
+
+    @property
+    def queued(self) -> int:
+        """How many accepted samples wait for the horizon."""
+        return self._q_tail - self._q_head
 
     def _accept(self, sample: Sample, arrived_t: float | None = None, *, live: bool = True) -> np.ndarray | str:
         """The sample's measurement vector, or why it is refused (counted)."""
@@ -246,11 +411,12 @@ class NavigationFilter:
             self.unknown_sensor_samples += 1
             return "unknown sensor"
         counters = self.counters[spec.name]
+        slot = self._slot[spec.name]
         t = sample.t
         if not (isinstance(t, (int, float)) and math.isfinite(t)):
             counters.invalid += 1
             return "invalid"
-        if t < self._t or t <= counters.last_t:
+        if t < self._t or t <= self._last_t[slot]:
             counters.late += 1
             return "late"
         if live and t > max(self._newest, self._t) + MAX_FUTURE_S:
@@ -258,17 +424,17 @@ class NavigationFilter:
             return "future"
         if kind == "imu":
             counters.unused += 1
-            counters.last_t = t
-            self._last_seen[spec.name] = max(self._last_seen[spec.name], t, self._newest if arrived_t is None else arrived_t)
+            counters.last_t = self._last_t[slot] = t
+            self._last_seen[slot] = max(self._last_seen[slot], t, self._newest if arrived_t is None else arrived_t)
             return "unused"
         z = self._measurement(sample, spec)
         if z is None:
             counters.invalid += 1
             return "invalid"
-        counters.last_t = t
+        counters.last_t = self._last_t[slot] = t
         # a sensor is alive when its samples arrive (``arrived_t``, else the newest time the
         # filter was advanced to), not when the horizon reaches them
-        self._last_seen[spec.name] = max(self._last_seen[spec.name], t, self._newest if arrived_t is None else arrived_t)
+        self._last_seen[slot] = max(self._last_seen[slot], t, self._newest if arrived_t is None else arrived_t)
         return z
 
     def process(self, sample: Sample) -> str:
@@ -280,7 +446,7 @@ class NavigationFilter:
             return z
         counters = self.counters[sample.sensor]
         before = counters.fused
-        self._predict_and_fuse(sample.t, sample, z)
+        self._predict_and_fuse(sample.t, sample.sensor, z)
         self._newest = max(self._newest, sample.t)
         return "fused" if counters.fused > before else "gated"
 
@@ -293,14 +459,20 @@ class NavigationFilter:
             raise EstimatorError(f"time must not go backwards: advance({t_now}) after {self._newest}")
         self._newest = t_now
         horizon = max(self._t, t_now - self.config.fusion_delay_s)
-        while self._queue and self._queue[0][0] <= horizon:
-            t_s, _, sample, z = heapq.heappop(self._queue)
-            self._predict_and_fuse(t_s, sample, z)
+        q = self._q
+        while self._q_head < self._q_tail and q[self._q_head, Q_T] <= horizon:
+            row = q[self._q_head]
+            self._q_head += 1
+            slot = int(row[Q_SLOT])
+            self._predict_and_fuse(float(row[Q_T]), self._names[slot], row[Q_Z : Q_Z + self._z_size[slot]].copy())
+        if self._q_head == self._q_tail:
+            self._q_head = self._q_tail = 0
         self._predict_to(horizon)
         self._prune_inputs()
         last_seen = self._last_seen
-        for name, counters, timeout_s, _ in self._watch:
-            counters.stale = t_now - last_seen[name] > timeout_s
+        for slot, counters, timeout_s, _ in self._watch:
+            counters.stale = bool(t_now - last_seen[slot] > timeout_s)
+        self._stale_bits = -1
         x = self._output_prediction(t_now)
         P = self._ekf.P.copy()
         return Estimate(t_now, x[0:6], x[6:12], self._t, self._ekf.x.copy(), P, self.health(x, P))
@@ -401,8 +573,8 @@ class NavigationFilter:
             return z if z.shape == (2,) and _all_within(z, 1e7) else None
         return None
 
-    def _predict_and_fuse(self, t_s: float, sample: Sample, z: np.ndarray) -> None:
-        spec = self.config.by_name[sample.sensor]
+    def _predict_and_fuse(self, t_s: float, name: str, z: np.ndarray) -> None:
+        spec = self.config.by_name[name]
         self._out_t = None  # the horizon's past changes: predict the output afresh
         if self._compiled and spec.kind != "gps" and t_s > self._t:
             segments = self._segments(self._t, t_s)
@@ -420,10 +592,10 @@ class NavigationFilter:
                     counters.gated += 1
                 return
         self._predict_to(t_s)
-        self._fuse(sample, z)
+        self._fuse(name, z)
 
-    def _fuse(self, sample: Sample, z: np.ndarray) -> None:
-        spec = self.config.by_name[sample.sensor]
+    def _fuse(self, name: str, z: np.ndarray) -> None:
+        spec = self.config.by_name[name]
         counters = self.counters[spec.name]
         ekf = self._ekf
         if spec.kind == "gps" and not (ekf.x[2] <= self.config.gps_max_depth_m):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
@@ -207,3 +209,107 @@ def predict_and_update_packed(x, P, t0, t1, tau, settings, p, sensor, z):
         angles[a] = sensor[2 + m + a] != 0.0
     R = sensor[2 + 2 * m : 2 + 2 * m + m * m].copy().reshape((m, m))
     return predict_and_update(x, P, t0, t1, tau, settings[0], settings[1:7], p, z, idx, R, angles, sensor[0])
+
+
+# the sensor kinds as the compiled acceptance knows them
+KIND_CODES = {"pressure": 0, "ahrs": 1, "gyro": 2, "dvl": 3, "usbl": 4, "gps": 5, "imu": 6}
+K_PRESSURE, K_AHRS, K_GYRO, K_DVL, K_USBL, K_GPS, K_IMU = 0, 1, 2, 3, 4, 5, 6
+# columns of a sample row: sensor slot, measurement time, values (3: Pa for pressure, rad,
+# rad/s, m/s or m as the sample's kind has them), valid (a DVL's bottom lock), outcome
+R_SLOT, R_T, R_VALUES, R_VALID, R_OUTCOME = 0, 1, 2, 5, 6
+ROW_COLUMNS = 7
+#: what became of a row, as :meth:`NavigationFilter.push` says it
+QUEUED, UNKNOWN, INVALID, LATE, FUTURE, UNUSED = 0, 1, 2, 3, 4, 5
+OUTCOMES = ("queued", "unknown sensor", "invalid", "late", "future", "unused")
+
+
+@njit(cache=True)
+def _py_max(a, b):
+    """max(a, b) as Python's max picks (b only if b > a)."""
+    return b if b > a else a
+
+
+@njit(cache=True)
+def _within(row, m, bound):
+    for a in range(m):
+        v = row[R_VALUES + a]
+        if not (-bound <= v <= bound):  # NaN fails
+            return False
+    return True
+
+
+@njit(cache=True)
+def accept_rows(rows, n, kinds, q, head, tail, seq, last_t, last_seen, t_h, newest, arrived_t, surface_pa, rho_g, max_future_s):
+    """``NavigationFilter._accept`` and ``_enqueue`` for ``n`` sample rows in order: each
+    row's outcome written into it, last_t and last_seen (per slot) updated, the accepted
+    measurements put in the queue ``q`` (live rows [head, tail), room for ``n`` more after
+    tail). ``arrived_t`` NaN: not given. Returns (tail, seq)."""
+    n_slots = kinds.shape[0]
+    for k in range(n):
+        s = rows[k, R_SLOT]
+        if not (0.0 <= s < n_slots):
+            rows[k, R_OUTCOME] = UNKNOWN
+            continue
+        slot = int(s)
+        t = rows[k, R_T]
+        if not np.isfinite(t):
+            rows[k, R_OUTCOME] = INVALID
+            continue
+        if t < t_h or t <= last_t[slot]:
+            rows[k, R_OUTCOME] = LATE
+            continue
+        if t > _py_max(newest, t_h) + max_future_s:
+            rows[k, R_OUTCOME] = FUTURE
+            continue
+        seen = newest if arrived_t != arrived_t else arrived_t
+        kind = kinds[slot]
+        if kind == K_IMU:
+            rows[k, R_OUTCOME] = UNUSED
+            last_t[slot] = t
+            last_seen[slot] = _py_max(_py_max(last_seen[slot], t), seen)
+            continue
+        z = np.zeros(3)
+        m = 3
+        ok = True
+        if kind == K_PRESSURE:
+            p = rows[k, R_VALUES]
+            ok = 0.0 < p < 1.2e8  # vacuum to beyond the deepest ocean; NaN fails too
+            z[0] = (p - surface_pa) / rho_g
+            m = 1
+        elif kind == K_AHRS:
+            v = rows[k, R_VALUES : R_VALUES + 3]
+            ok = abs(v[0]) <= math.pi and abs(v[1]) <= math.pi / 2 and abs(v[2]) <= 4 * math.pi
+            z[:] = v
+        elif kind == K_GYRO:
+            ok = _within(rows[k], 3, 35.0)
+            z[:] = rows[k, R_VALUES : R_VALUES + 3]
+        elif kind == K_DVL:
+            ok = rows[k, R_VALID] != 0.0 and _within(rows[k], 3, 20.0)
+            z[:] = rows[k, R_VALUES : R_VALUES + 3]
+        elif kind == K_USBL:
+            ok = _within(rows[k], 3, 1e6) and -10.0 <= rows[k, R_VALUES + 2] <= 11000.0
+            z[:] = rows[k, R_VALUES : R_VALUES + 3]
+        else:  # GPS: north, east
+            ok = _within(rows[k], 2, 1e7)
+            z[0:2] = rows[k, R_VALUES : R_VALUES + 2]
+            m = 2
+        if not ok:
+            rows[k, R_OUTCOME] = INVALID
+            continue
+        rows[k, R_OUTCOME] = QUEUED
+        last_t[slot] = t
+        last_seen[slot] = _py_max(_py_max(last_seen[slot], t), seen)
+        pos = tail
+        while pos > head and q[pos - 1, 0] > t:
+            pos -= 1
+        for r in range(tail, pos, -1):
+            q[r, :] = q[r - 1, :]
+        q[pos, :] = 0.0
+        q[pos, 0] = t
+        q[pos, 1] = seq
+        q[pos, 2] = slot
+        for a in range(m):
+            q[pos, 3 + a] = z[a]
+        tail += 1
+        seq += 1
+    return tail, seq

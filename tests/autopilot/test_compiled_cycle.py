@@ -17,15 +17,26 @@ import dataclasses
 import numpy as np
 import pytest
 
-from autopilot.estimation import EstimatorError, PressureSample
+from autopilot.estimation import AttitudeSample, DvlSample, EstimatorError, GyroSample, ImuSample, PressureSample, UsblSample
 from autopilot.loop import Mode
 from sitl.scenario import load_scenario
 from sitl.vehicle_sim import SimulatedVehicle, build_autopilot
 
 
+def _outputs(out) -> np.ndarray:
+    """Every number of a CycleOutput in one vector (for one comparison per period)."""
+    e, r, c = out.estimate, out.reference, out.commands
+    return np.concatenate((
+        out.state.eta_ned, out.state.nu_body, e.horizon_x, e.P.ravel(), r.eta, r.eta_dot, r.eta_ddot, out.tau_body,
+        out.tau_commanded, c.forces_n, c.pwm_us, out.saturated, [e.t, e.horizon_t, e.health],
+    ))
+
+
 def _same(a, b, where: str) -> None:
     """Every output of two CycleOutputs equal, bit for bit (NaN equal to NaN)."""
     assert (a.t, a.mode, a.armed, a.events, a.reached) == (b.t, b.mode, b.armed, b.events, b.reached), where
+    if np.array_equal(_outputs(a), _outputs(b), equal_nan=True):
+        return
     pairs = {
         "eta": (a.state.eta_ned, b.state.eta_ned),
         "nu": (a.state.nu_body, b.state.nu_body),
@@ -169,3 +180,105 @@ def test_mode_changes_disarming_and_a_change_of_law_keep_the_paths_the_same():
     assert paths[210:260].count("compiled") == 50  # disarmed in POSHOLD
     assert paths[-100:].count("compiled") == 100  # PD in GUIDED
     assert compiled.mode == Mode.GUIDED and compiled.law_name == "pd"
+
+
+def _messy_stream(seed: int, n_periods: int, dt: float = 0.01):
+    """Per period, seeded samples of every kind the filter takes, with what a bad link
+    brings: NaN and infinite values and times, values out of range, a DVL without bottom
+    lock, duplicates, samples older than the horizon, a clock far ahead, unknown sensors,
+    values that are lists or float32 (which the rows do not carry as they are)."""
+    rng = np.random.default_rng(seed)
+    periods = []
+    for k in range(n_periods):
+        t = k * dt
+        batch = []
+        if k % 5 == 0:
+            batch.append(PressureSample(t - 0.02, 101325.0 + 1025.0 * 9.80665 * (10.0 + 0.01 * rng.standard_normal())))
+        if k % 2 == 0:
+            batch.append(AttitudeSample(t - 0.01, np.array([0.0, 0.0, 0.3]) + 0.005 * rng.standard_normal(3)))
+            batch.append(GyroSample(t - 0.01, 0.003 * rng.standard_normal(3)))
+        if k % 12 == 0:
+            batch.append(DvlSample(t - 0.05, 0.01 * rng.standard_normal(3), valid=bool(rng.random() > 0.2)))
+        if k % 100 == 0:
+            batch.append(UsblSample(t - 0.2, np.array([0.0, 0.0, 10.0]) + 0.4 * rng.standard_normal(3)))
+        if k % 50 == 0:
+            batch.append(ImuSample(t, np.array([0.0, 0.0, -9.8])))
+        roll = rng.random()
+        if roll < 0.05:
+            batch.append(PressureSample(t, float("nan")))
+        elif roll < 0.08:
+            batch.append(AttitudeSample(t - 0.005, np.array([4.0, 0.0, 0.0])))  # roll beyond pi
+        elif roll < 0.10:
+            batch.append(GyroSample(float("inf"), np.zeros(3)))
+        elif roll < 0.12 and batch:
+            batch.append(batch[0])  # a duplicate
+        elif roll < 0.14:
+            batch.append(UsblSample(t - 5.0, np.array([0.0, 0.0, 10.0])))  # behind the horizon
+        elif roll < 0.15:
+            batch.append(GyroSample(t + 3.0, np.zeros(3)))  # a clock far ahead
+        elif roll < 0.17:
+            batch.append(PressureSample(t, 2.0e5, sensor="bar02"))  # not configured
+        elif roll < 0.19:
+            batch.append(AttitudeSample(t - 0.004, [0.0, 0.0, 0.3]))  # a list
+        elif roll < 0.21:
+            batch.append(GyroSample(t - 0.003, np.zeros(3, dtype=np.float32)))
+        elif roll < 0.22:
+            batch.append(UsblSample(t - 0.1, np.array([0.0, 0.0, 20000.0])))  # deeper than any sea
+        rng.shuffle(batch)
+        periods.append((t, batch))
+    return periods
+
+
+def test_the_compiled_acceptance_of_samples_is_the_readable_push():
+    from autopilot.configfiles import load_vehicle
+    from autopilot.estimation import NavigationFilter, estimator_config_from_table
+    from autopilot.model import VehicleModel
+
+    model = VehicleModel(load_vehicle("seed-auv"), "seed")
+    config = estimator_config_from_table({"sensors": {k: {} for k in ("pressure", "ahrs", "gyro", "dvl", "usbl", "imu")}})
+    x0 = np.array([0.0, 0.0, 10.0, 0.0, 0.0, 0.3] + [0.0] * 6)
+    readable, compiled = NavigationFilter(model, config, x0=x0), NavigationFilter(model, config, x0=x0)
+    hover = model.g(x0[0:6])
+    for t, batch in _messy_stream(11, 600):
+        for s in batch:
+            readable.push(s, t)
+        compiled.push_many(batch, t)
+        a, b = readable.advance(t), compiled.advance(t)
+        assert readable.queued == compiled.queued
+        for name in ("horizon_x", "P", "eta_ned", "nu_body"):
+            assert np.array_equal(getattr(a, name), getattr(b, name)), (t, name)
+        readable.set_input(t, hover)
+        compiled.set_input(t, hover)
+    assert readable.report() == compiled.report()
+    assert readable.unknown_sensor_samples == compiled.unknown_sensor_samples > 0
+    report = compiled.report()
+    assert report["pressure"]["invalid"] > 0 and report["ahrs"]["invalid"] > 0 and report["gyro"]["future"] > 0
+    assert report["usbl"]["late"] > 0 and report["dvl"]["invalid"] > 0 and report["imu"]["unused"] > 0
+    assert sum(c["fused"] for c in report.values()) > 600  # of the ~780 good samples, less those still queued
+
+
+def test_sample_rows_from_a_decoder_are_pushed_as_the_samples_they_carry():
+    from autopilot.estimation import kernels
+
+    scenario = dataclasses.replace(load_scenario("seed-path1-t200"), duration_s=0.1)
+    nav = build_autopilot(scenario, "computed-torque").navigation
+    slot = {s.name: i for i, s in enumerate(nav.config.sensors)}
+    rows = np.zeros((4, kernels.ROW_COLUMNS))
+    rows[0, : 5] = slot["pressure"], 0.01, 2.0e5, 0.0, 0.0
+    rows[1, : 5] = slot["ahrs"], 0.02, 0.1, -0.1, 1.0
+    rows[2, : 5] = slot["ahrs"], 0.02, 0.1, -0.1, 1.0  # a duplicate: late
+    rows[3, : 5] = 99, 0.02, 0.0, 0.0, 0.0  # no such slot
+    rows[:, kernels.R_VALID] = 1.0
+    nav.push_rows(rows, 4, 0.03)
+    assert [kernels.OUTCOMES[int(o)] for o in rows[:, kernels.R_OUTCOME]] == ["queued", "queued", "late", "unknown sensor"]
+    assert nav.queued == 2 and nav.unknown_sensor_samples == 1 and nav.counters["ahrs"].late == 1
+    twin = build_autopilot(scenario, "computed-torque").navigation
+    assert twin.push(PressureSample(0.01, 2.0e5), 0.03) == "queued"
+    assert twin.push(AttitudeSample(0.02, np.array([0.1, -0.1, 1.0])), 0.03) == "queued"
+    a, b = nav.advance(0.5), twin.advance(0.5)
+    assert np.array_equal(a.horizon_x, b.horizon_x) and np.array_equal(a.P, b.P)
+    assert a.horizon_x[2] != 0.0  # the depth was fused
+    with pytest.raises(ValueError):
+        nav.push_rows(rows, 5)  # more rows than the array has: refused, nothing read past its end
+    with pytest.raises(TypeError):
+        nav.push_rows(rows.astype(np.float32), 1)
