@@ -85,8 +85,8 @@ _warmed = False
 
 
 def _warm_fast_codec() -> None:
-    """Compile the RawCommand codec once per process, when the first node is made (on an
-    empty numba cache this takes seconds: better at start-up than in the first command)."""
+    """Compile the RawCommand codec once per process, when the first node is made (compiling
+    into an empty numba cache is slow: better at start-up than in the first command)."""
     global _warmed
     if not _warmed:
         fast_dronecan.warm_up()

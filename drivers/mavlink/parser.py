@@ -67,8 +67,8 @@ _warmed = False
 
 
 def _warm_fast_codecs() -> None:
-    """Compile the fast codecs once per process, when the first parser is made (on an empty
-    numba cache this takes seconds: better before the first frame than in it)."""
+    """Compile the fast codecs once per process, when the first parser is made (compiling
+    into an empty numba cache is slow: better before the first frame than in it)."""
     global _warmed
     if not _warmed:
         fastcodec.warm_up()

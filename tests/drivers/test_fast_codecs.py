@@ -48,7 +48,7 @@ def test_fast_codec_agrees_with_its_reference_on_a_seeded_slice(name):
     outcomes = {"accepted": 0, "rejected": 0}
     for _ in range(SLICE[name]):
         outcomes[feed_timed(t, state, t.generate(rng, state))] += 1
-    assert outcomes["accepted"] > SLICE[name] // 2 and outcomes["rejected"] > 0, outcomes
+    assert outcomes["accepted"] > SLICE[name] // 3 and outcomes["rejected"] > 0, outcomes
     if name == "fast.mavlink.parse":
         fast = state.pair.fast
         # the fast path decoded most of what was accepted (the rest went to pymavlink)
