@@ -1,11 +1,16 @@
 """The CAN benchmarks: DroneCAN encode/decode of one RawCommand (8 ESCs: a three-frame
-transfer) and the CAN round trip (the pilot's RawCommand out, an ESC's esc.Status back) on
-python-can buses: ``virtual`` (in-process) and ``udp_multicast`` (host-local sockets)."""
+transfer), the CAN round trip (the pilot's RawCommand out, an ESC's esc.Status back) on
+python-can buses: ``virtual`` (in-process) and ``udp_multicast`` (host-local sockets), and
+the two-process lockstep SITL with its thrusters on DroneCAN (``udp_multicast``) at 100 Hz:
+goal >= 30x real time, reported as wall seconds per simulated second (goal 1/30)."""
 
 from __future__ import annotations
 
 import socket
+import tempfile
 import time
+from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 
@@ -72,4 +77,32 @@ def round_trip() -> list[Measurement]:
     return rows
 
 
-STAGES = [codec, round_trip]
+def links_file(folder: Path) -> Path:
+    """The SITL's CAN links (``configs/links/sitl-can.toml``) on a bus port of their own."""
+    from autopilot.configfiles import PROJECT_CONFIGS
+
+    text = (PROJECT_CONFIGS / "links" / "sitl-can.toml").read_text()
+    path = Path(folder) / "links-can.toml"
+    path.write_text(text.replace("port = 43113", f"port = {_port()}"))
+    return path
+
+
+def lockstep_can(rate_hz: int = 100, duration_s: float = 15.0, runs: int = 3) -> list[Measurement]:
+    from benchmarks.sitl_mavlink import lockstep_scenario
+    from drivers.run import run_two_process
+    from sitl.scenario import load_scenario
+
+    goal_x = 30.0
+    walls = []
+    with tempfile.TemporaryDirectory() as tmp:
+        path = lockstep_scenario(Path(tmp), rate_hz, duration_s)
+        scenario = load_scenario(path)
+        links = links_file(Path(tmp))
+        for i in range(runs):
+            run = run_two_process(str(path), scenario, "computed-torque", Path(tmp) / f"can-{i}", log=lambda *_: None, links=str(links))
+            walls.append(run.result.wall_s / duration_s)
+    m = summarise(f"lockstep, CAN thrusters, {rate_hz} Hz", "s/s", walls, 1.0 / goal_x)
+    return [replace(m, note=f"{1.0 / m.median:.1f}x real time (goal >= {goal_x:g}x); RawCommand on udp_multicast; {runs} runs")]
+
+
+STAGES = [codec, round_trip, lockstep_can]

@@ -1,10 +1,14 @@
 """Replay speed in recorded seconds per wall second: the real ArduSub log
 through the full pipeline (parse every packet, the estimator on its sensors, MANUAL mode on
-its sticks; goal >= 200), and a recorded SITL run through the pilot."""
+its sticks; goal >= 200), and a recorded SITL run through the pilot: per control cycle,
+goal >= 500x real time (at its 100 Hz, 20 µs a cycle)."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
+
+import numpy as np
 
 from benchmarks.harness import Measurement, summarise
 
@@ -23,9 +27,14 @@ def replay_speed() -> list[Measurement]:
         rows.append(Measurement(m.stage, "s/s", 1.0 / m.median, 1.0 / min(speeds), 1.0 / 200.0, m.calls,
                                 f"{m.median:.0f} recorded s per wall s (goal >= 200); wall s per recorded s"))
     golden = ROOT / "tests" / "golden" / "path1-computed-torque"
-    results = [replay(golden) for _ in range(3)]
+    replay(golden)  # compiled and warm
+    results = [replay(golden) for _ in range(5)]
     per_cycle = [r.wall_s / len(r.outputs["t"]) * 1e6 for r in results]
-    rows.append(summarise("replay SITL record: per control cycle", "µs", per_cycle, None, "golden path1-computed-torque, 401 cycles"))
+    step_us = float(np.median(np.diff(results[0].outputs["t"]))) * 1e6
+    goal_x = 500.0
+    m = summarise("replay SITL record: per control cycle", "µs", per_cycle, step_us / goal_x)
+    rows.append(replace(m, note=f"{step_us / m.median:.0f}x real time (goal >= {goal_x:g}x); golden path1-computed-torque, "
+                                f"{len(results[0].outputs['t'])} cycles, 5 replays"))
     return rows
 
 

@@ -2,9 +2,12 @@
 stage; the MAVLink encode/decode a cycle costs; and the two-process lockstep SITL's speed.
 
 Goals: the cycle (decode the period's sensor messages → estimator → law → allocator →
-encode the actuator message) <= 50 µs median; two-process lockstep >= 10x real time at a
-400 Hz control rate and >= 40x at 100 Hz, reported as wall seconds per simulated second
-(goals 0.1 and 0.025) so that, as everywhere in the table, a ratio below 1 meets the goal.
+encode the actuator message) <= 35 µs median and at most half the straightforward
+reference cycle's (:mod:`benchmarks.reference_cycle`), timed per period in the same run;
+two-process lockstep >= 25x real time at a 400 Hz control rate and >= 100x at 100 Hz,
+reported as wall seconds per simulated second (goals 0.04 and 0.01) so that, as everywhere
+in the table, a ratio below 1 meets the goal. Beside them, the loopback round trip between
+two processes, timed on its own in the same run: the floor of a lockstep step.
 """
 
 from __future__ import annotations
@@ -47,12 +50,16 @@ def autopilot_cycle() -> list[Measurement]:
     from drivers.mavlink.hil import ActuatorChannels, Origin
     from drivers.mavlink.parser import DatagramParser
     from drivers.mavlink.protocol import dialect
+    from benchmarks.reference_cycle import reference_for
     from sitl.vehicle_sim import build_autopilot
 
     rows = []
     for rate_hz in (100, 400):
         scenario = _scenario(1.0 / rate_hz, 30.0)
         vehicle, encoder, mav = _frames(scenario, "computed-torque")
+        reference = reference_for(scenario.step_s)
+        reference_us: list[float] = []
+        eta_d = np.array(scenario.initial_eta, dtype=np.float64)
         autopilot = build_autopilot(scenario, "computed-torque")
         names = {}
         for spec in autopilot.navigation.config.sensors:
@@ -99,14 +106,26 @@ def autopilot_cycle() -> list[Measurement]:
             stage_us["decode"].append((decoded - start) / 1e3)
             stage_us["encode"].append((done - cycled) / 1e3)
             stage_us["cycle"].append((done - start) / 1e3)
+            # the straightforward cycle on the same period's truth, timed the same way
+            reference_frame = reference.frame(t, vehicle.eta_ned, vehicle.nu_body)
+            start = clock()
+            reference.cycle(reference_frame, eta_d)
+            reference_us.append((clock() - start) / 1e3)
+            eta_d = out.reference.eta
             vehicle.advance(vehicle.actuate(pwm_wire_us=out.commands.pwm_us))
             assert packet
         skip = int(2.0 * rate_hz)  # the first two seconds: caches warming, saturation at the start
         cycle = stage_us["cycle"][skip:]
-        rows.append(summarise(f"pilot cycle {rate_hz} Hz: decode→encode", "µs", cycle, 50.0, "the whole cycle"))
+        ref = summarise(f"reference cycle {rate_hz} Hz (straightforward)", "µs", reference_us[skip:], None,
+                        "pymavlink parse of 3 msgs, filterpy KF 12 states, PD, pinv 8 thrusters, pack")
+        ours = summarise(f"pilot cycle {rate_hz} Hz: decode→encode", "µs", cycle, 35.0, "")
+        rows.append(replace(ours, note=f"the whole cycle; {ours.median / ref.median:.2f}x the reference's median (goal <= 0.5x)"))
+        rows.append(ref)
         total = statistics.median(cycle)
         for name in ("decode", "estimator", "law", "allocator", "codec", "encode"):
             samples = stage_us[name][skip:]
+            if not samples:  # a stage the cycle no longer calls on its own (a compiled path)
+                continue
             share = statistics.median(samples) / total
             rows.append(summarise(f"  {rate_hz} Hz stage: {name}", "µs", samples, None, f"{share:.0%} of the cycle's median"))
     return rows
@@ -143,20 +162,29 @@ def mavlink_codec() -> list[Measurement]:
     return rows
 
 
+def lockstep_scenario(folder: Path, rate_hz: float, duration_s: float) -> Path:
+    """:data:`SCENARIO` at ``rate_hz`` for ``duration_s``, as a file the processes can load."""
+    text = (PROJECT_CONFIGS / "scenarios" / f"{SCENARIO}.toml").read_text()
+    path = Path(folder) / f"lockstep-{rate_hz:g}.toml"
+    path.write_text(
+        text.replace("duration_s = 100.0", f"duration_s = {duration_s}")
+        .replace("step_s = 0.01", f"step_s = {1.0 / rate_hz}")
+        .replace("transient_s = 30.0", "transient_s = 5.0")
+    )
+    return path
+
+
 def two_process_lockstep() -> list[Measurement]:
+    from benchmarks.lockstep_profile import round_trip_floor
     from drivers.run import run_two_process
     from sitl.scenario import load_scenario
 
-    text = (PROJECT_CONFIGS / "scenarios" / f"{SCENARIO}.toml").read_text()
-    rows = []
+    floor = round_trip_floor()[0]
+    ceiling = ", ".join(f"{1e6 / rate / floor.median:.0f}x at {rate} Hz" for rate in (100, 400))
+    rows = [replace(floor, note=f"{floor.note}; a step costs at least one: at most {ceiling}")]
     with tempfile.TemporaryDirectory() as tmp:
-        for rate_hz, goal_x, duration in ((400, 10.0, 10.0), (100, 40.0, 30.0)):
-            path = Path(tmp) / f"lockstep-{rate_hz}.toml"
-            path.write_text(
-                text.replace("duration_s = 100.0", f"duration_s = {duration}")
-                .replace("step_s = 0.01", f"step_s = {1.0 / rate_hz}")
-                .replace("transient_s = 30.0", "transient_s = 5.0")
-            )
+        for rate_hz, goal_x, duration in ((400, 25.0, 10.0), (100, 100.0, 30.0)):
+            path = lockstep_scenario(Path(tmp), rate_hz, duration)
             scenario = load_scenario(path)
             walls = []
             for i in range(3):

@@ -44,6 +44,19 @@ from drivers.recorder import FILES
 OUTPUT_FIELDS = ("t", "eta", "nu", "eta_d", "eta_dot_d", "tau", "tau_commanded", "forces", "pwm", "saturated", "health", "mode", "armed", "horizon_t", "horizon_x", "P_diag")
 
 
+#: (system, component) of what the pilot sends: its own packets in a record are outputs
+PILOT_SOURCE = (1, dialect.MAV_COMP_ID_AUTOPILOT1)
+
+
+def _source(packet: bytes) -> tuple[int, int] | None:
+    """(system, component) from a packet's header (MAVLink 2 or 1), None when it has none."""
+    if len(packet) >= 7 and packet[0] == 0xFD:
+        return packet[5], packet[6]
+    if len(packet) >= 5 and packet[0] == 0xFE:
+        return packet[3], packet[4]
+    return None
+
+
 class ReplayError(AuvbridgeError, ValueError):
     """A record that cannot be replayed (no record.toml, an unknown scenario, no valid input),
     or golden outputs that cannot be read."""
@@ -190,6 +203,9 @@ def replay(path: str | Path, *, params_override: dict[str, float] | None = None)
                 continue
             inputs["can"] += 1
             pilot.on_can_frame(payload, t)
+            continue
+        if _source(payload) == PILOT_SOURCE:
+            skipped[link] += 1  # what the pilot sent, known by its header: not decoded
             continue
         msg = parsers[link].decode_packet(payload)  # each record is one whole packet
         if msg is not None:

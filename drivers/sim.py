@@ -6,8 +6,9 @@ thruster commands of the ``HIL_ACTUATOR_CONTROLS`` that answers it, each thruste
 ``controls[channel - 1]`` (a layout on channels above 16 is refused when the scenario loads).
 
 - **Lockstep** (default): the plant steps once per actuator message carrying the frame's
-  time; the frame is re-sent while no answer comes (UDP may drop it), and the run stops
-  with an error after ``reply_timeout_s`` of silence. Deterministic, as fast as the CPU.
+  time; the frame is re-sent each ``resend_s`` without an answer (UDP may drop it), and the
+  run stops with an error after ``reply_timeout_s`` of silence. Each wait polls briefly
+  while answers come fast, then sleeps. Deterministic, as fast as the CPU.
 - **Real time** (``--realtime``): steps are paced to the wall clock, the newest command is
   held, and when commands stop for ``actuator_timeout_s`` the thrusters go to neutral.
 
@@ -28,7 +29,7 @@ from autopilot.errors import AuvbridgeError
 from autopilot.timebase import usec
 from drivers.mavlink.frames import AHRS_COMPONENT, FrameEncoder
 from drivers.mavlink.hil import LOCKSTEP_FLAG, ActuatorChannels, Origin, actuator_command
-from drivers.mavlink.link import UdpLink
+from drivers.mavlink.link import SpinPolicy, StepProfile, UdpLink
 from drivers.mavlink.protocol import dialect
 from drivers.mavlink.tlog import TlogWriter
 from sitl.scenario import Scenario
@@ -102,11 +103,16 @@ class Simulator:
         self.neutral = self.channels.neutral_pwm_us.copy()
         dvl = [s for s in scenario.estimation.sensors if s.kind == "dvl"]
         truth_every = max(1, int(round(1.0 / (truth_rate_hz * scenario.step_s))))
+        self.truth_every = truth_every  # the encoder's: every truth_every-th frame has HIL_STATE_QUATERNION
+        self._origin = np.zeros(3)
         self.encoder = FrameEncoder(origin_of(scenario), dvl_period_s=1.0 / dvl[0].rate_hz if dvl else 0.125, truth_every=truth_every)
         tlog = TlogWriter(tlog_path, lambda: self.vehicle.t) if tlog_path is not None else None
         # every HIL message comes from the sensor component (the AHRS's ATTITUDE must)
         self.link = UdpLink(endpoint, system_id=SIM_SYSTEM_ID, component_id=AHRS_COMPONENT, tlog=tlog)
         self.counters = SimCounters()
+        #: where each lockstep step's wall time goes (None: not measured)
+        self.profile = StepProfile.from_environment("sim")
+        self.link.profile = self.profile
         n = scenario.steps + 1
         self.t = np.empty(n)
         self.eta = np.empty((n, 6))
@@ -137,29 +143,49 @@ class Simulator:
         return self.channels.pwm_us(command.commands_norm)
 
     def _frame(self) -> tuple[int, bytes]:
+        prof = self.profile
         v = self.vehicle
         t = v.t
         samples = v.sense()
+        if prof is not None:
+            prof.lap("sensors")
         if self.can_sensors is not None:  # on the bus first: they arrive before the frame's tick
             on_can = [s for s in samples if self.can_sensors.takes(s)]
             self.can_sensors.publish(on_can)
             samples = [s for s in samples if not self.can_sensors.takes(s)]
+            if prof is not None:
+                prof.lap("CAN sensors")
         k = self.k
         self.t[k], self.eta[k], self.nu[k] = t, v.eta_ned, v.nu_body
-        accel = specific_force_body(v.eta_ned, v.nu_body, v.nu_dot_body, np.zeros(3))  # at the origin, for the truth message
-        datagram = self.link.send_many(self.encoder.encode(t, samples, v.eta_ned, v.nu_body, accel))
+        if prof is not None:
+            prof.lap("record")
+        accel = None
+        if self.counters.frames % self.truth_every == 0:  # only a frame with the truth message carries it
+            accel = specific_force_body(v.eta_ned, v.nu_body, v.nu_dot_body, self._origin)  # at the origin
+            if prof is not None:
+                prof.lap("sensors")
+        messages = self.encoder.encode(t, samples, v.eta_ned, v.nu_body, accel)
+        if prof is not None:
+            prof.lap("encode")
+        datagram = self.link.send_many(messages)
         self.counters.frames += 1
         return usec(t), datagram
 
     def _apply(self, pwm: np.ndarray, armed: bool) -> None:
+        prof = self.profile
         k = self.k
         self.pwm[k] = pwm
         self.armed[k] = armed
         self.thrust[k] = self.vehicle.bank.thrust_n
+        if prof is not None:
+            prof.lap("record")
         wrench = self.vehicle.actuate(pwm_wire_us=pwm)
         self.applied[k] = wrench
         if k < self.scenario.steps:
             self.vehicle.advance(wrench)
+        if prof is not None:
+            prof.lap("plant")
+            prof.step()
         self.k += 1
 
     def wait_for_armed(self, timeout_s: float = 120.0) -> None:
@@ -183,28 +209,40 @@ class Simulator:
                     return
         raise SimError(f"the autopilot did not arm within {timeout_s:g} s")
 
-    def run_lockstep(self, *, reply_timeout_s: float = 10.0, resend_s: float = 0.25, spin_s: float = 0.002) -> SimResult:
+    def run_lockstep(self, *, reply_timeout_s: float = 10.0, resend_s: float = 0.25, spin_s: float = 0.0005) -> SimResult:
+        """Step once per answer; each wait for an answer polls for up to ``spin_s`` first
+        while answers come that soon (:class:`~drivers.mavlink.link.SpinPolicy`), then sleeps."""
         if self.can is not None:
             self.wait_for_armed()
+        prof = self.profile
+        spin = SpinPolicy(spin_s)
         started = time.perf_counter()
+        if prof is not None:
+            prof.restart()
         for _ in range(self.scenario.steps + 1):
             frame_usec, datagram = self._frame()
             command = None
-            silent_since = time.monotonic()
+            silent_since = sent_at = time.monotonic()
             while command is None:
-                for msg in self.link.recv(resend_s, spin_s=spin_s):
+                until_resend = max(1e-3, resend_s - (time.monotonic() - sent_at))
+                for msg in self.link.recv(until_resend, spin=spin, max_datagrams=1):
                     if msg.get_type() != "HIL_ACTUATOR_CONTROLS":
                         continue
                     if msg.time_usec != frame_usec or not msg.flags & LOCKSTEP_FLAG:
                         self.counters.stale_commands += 1  # an answer to an older frame, or not an answer
                         continue
                     command = actuator_command(msg)
+                if prof is not None:
+                    prof.lap("decode")
                 if command is None:
-                    if time.monotonic() - silent_since > reply_timeout_s:
+                    now = time.monotonic()
+                    if now - silent_since > reply_timeout_s:
                         raise SimError(f"no HIL_ACTUATOR_CONTROLS for the frame at t = {frame_usec / 1e6:.3f} s in {reply_timeout_s:g} s")
-                    if datagram is not None and self.link.peer is not None:
+                    # resent only after resend_s without an answer, not for whatever else came
+                    if now - sent_at >= resend_s and datagram is not None and self.link.peer is not None:
                         self.link.send_bytes(datagram)  # the same bytes: a resend, not a new frame
                         self.counters.resent += 1
+                        sent_at = now
             self.counters.commands += 1
             if self.can is None:
                 self._apply(self._pwm(command), command.armed)
@@ -212,8 +250,12 @@ class Simulator:
             t = self.vehicle.t
             if self.k % self.can.every == 0 and not self.can.wait_command(t, reply_timeout_s):
                 raise SimError(f"no RawCommand on CAN for the frame at t = {t:.3f} s in {reply_timeout_s:g} s")
+            if prof is not None:
+                prof.lap("CAN commands")
             self._apply(self.can.escs.pwm_us(t), command.armed)
             self.can.publish(self.vehicle.bank.thrust_n, t, t)
+            if prof is not None:
+                prof.lap("CAN telemetry")
         return self._result(started)
 
     def run_realtime(self, *, actuator_timeout_s: float = 0.5, speed: float = 1.0, clock=time.monotonic, sleep=time.sleep) -> SimResult:
@@ -273,6 +315,8 @@ class Simulator:
         )
 
     def close(self) -> None:
+        if self.profile is not None:
+            self.profile.save()
         self.link.close()
         if self.can is not None:
             self.can.close()

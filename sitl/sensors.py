@@ -32,6 +32,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from autopilot.config import Table
 from autopilot.estimation.config import DEFAULTS, GPS_MAX_DEPTH_M, KINDS
@@ -68,7 +69,7 @@ class SensorModel:
     position_body_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     def in_dropout(self, t: float) -> bool:
-        return any(start <= t < end for start, end in self.dropouts)
+        return bool(self.dropouts) and any(start <= t < end for start, end in self.dropouts)
 
 
 def default_model(kind: str, name: str | None = None) -> SensorModel:
@@ -107,22 +108,26 @@ class SensorSuite:
             bias = self._rng.normal(0.0, m.bias_sigma) if m.bias_sigma is not None else np.zeros(n)
             self._states[m.name] = _State(next_t=0.0, bias=np.asarray(bias, dtype=np.float64))
         self._in_flight = []
+        # per model, what measure() reads every step, looked up once
+        self._schedule = [(m, self._states[m.name], len(m.sigma), 1.0 / m.rate_hz, 0.5 / m.rate_hz) for m in self.models]
 
     def measure(self, t: float, eta: np.ndarray, nu: np.ndarray, nu_dot: np.ndarray | None = None) -> None:
         """Take every sample due at time ``t`` from the true state: ``eta`` (6,) NED pose,
         ``nu`` (6,) body velocity and ``nu_dot`` (6,) its derivative (m/s², rad/s²), which
-        an IMU needs (refused without it when one is due)."""
-        for m in self.models:
-            st = self._states[m.name]
-            if t + 1e-12 < st.next_t:
+        an IMU needs (refused without it when one is due); ``nu_dot`` may be a function
+        that returns it, called only when an IMU is due."""
+        rng = self._rng
+        due = t + 1e-12
+        for m, st, n, period, half_period in self._schedule:
+            if due < st.next_t:
                 continue
-            st.next_t = max(st.next_t + 1.0 / m.rate_hz, t + 0.5 / m.rate_hz)
+            st.next_t = max(st.next_t + period, t + half_period)
             if m.bias_walk is not None and st.last_t is not None:
-                st.bias = st.bias + m.bias_walk * math.sqrt(t - st.last_t) * self._rng.standard_normal(len(m.sigma))
+                st.bias = st.bias + m.bias_walk * math.sqrt(t - st.last_t) * rng.standard_normal(n)
             st.last_t = t
-            if m.dropout_probability > 0.0 and self._rng.random() < m.dropout_probability:
+            if m.dropout_probability > 0.0 and rng.random() < m.dropout_probability:
                 continue
-            noise = m.sigma * self._rng.standard_normal(len(m.sigma))
+            noise = m.sigma * rng.standard_normal(n)
             sample = self._sample(m, st, t, eta, nu, nu_dot, st.bias + noise)
             if sample is not None:
                 heapq.heappush(self._in_flight, (t + m.latency_s, self._seq, sample))
@@ -150,6 +155,8 @@ class SensorSuite:
         if kind == "imu":
             if dropped:
                 return None
+            if callable(nu_dot):
+                nu_dot = nu_dot()
             if nu_dot is None:
                 raise ValueError(f"IMU {m.name!r}: measure() needs the plant's nu_dot for specific force")
             return ImuSample(t, specific_force_body(eta, nu, nu_dot, m.position_body_m) + error, m.name)
@@ -198,9 +205,34 @@ def dvl_mid_time(prev_usec: int, t_usec: int) -> float:
     return (prev_usec + (t_usec - prev_usec) // 2) / 1e6
 
 
+@njit(cache=True)
+def _specific_force(eta, nu, nu_dot, r):
+    """:func:`specific_force_readable`, compiled: each cross product written out as
+    ``numpy.cross`` computes it, summed in the same order."""
+    u, v, w, p, q, rr = nu[0], nu[1], nu[2], nu[3], nu[4], nu[5]
+    pd, qd, rd = nu_dot[3], nu_dot[4], nu_dot[5]
+    rx, ry, rz = r[0], r[1], r[2]
+    wr0, wr1, wr2 = q * rz - rr * ry, rr * rx - p * rz, p * ry - q * rx  # ω × r
+    R = Rzyx(eta[3], eta[4], eta[5])
+    out = np.empty(3)
+    out[0] = nu_dot[0] + (q * w - rr * v) + (qd * rz - rd * ry) + (q * wr2 - rr * wr1) - R[2, 0] * GRAVITY
+    out[1] = nu_dot[1] + (rr * u - p * w) + (rd * rx - pd * rz) + (rr * wr0 - p * wr2) - R[2, 1] * GRAVITY
+    out[2] = nu_dot[2] + (p * v - q * u) + (pd * ry - qd * rx) + (p * wr1 - q * wr0) - R[2, 2] * GRAVITY
+    return out
+
+
 def specific_force_body(eta: np.ndarray, nu: np.ndarray, nu_dot: np.ndarray, r_body_m: np.ndarray) -> np.ndarray:
     """What an ideal accelerometer at ``r_body_m`` (3,) reads (m/s², body FRD): the
-    inertial acceleration of that point less gravity (module docstring)."""
+    inertial acceleration of that point less gravity (module docstring). Compiled;
+    :func:`specific_force_readable` is its twin."""
+    return _specific_force(
+        np.asarray(eta, dtype=np.float64), np.asarray(nu, dtype=np.float64), np.asarray(nu_dot, dtype=np.float64),
+        np.asarray(r_body_m, dtype=np.float64),
+    )
+
+
+def specific_force_readable(eta: np.ndarray, nu: np.ndarray, nu_dot: np.ndarray, r_body_m: np.ndarray) -> np.ndarray:
+    """:func:`specific_force_body` as the formula reads, in NumPy."""
     v, w = np.asarray(nu[0:3], dtype=np.float64), np.asarray(nu[3:6], dtype=np.float64)
     v_dot, w_dot = np.asarray(nu_dot[0:3], dtype=np.float64), np.asarray(nu_dot[3:6], dtype=np.float64)
     r = np.asarray(r_body_m, dtype=np.float64)

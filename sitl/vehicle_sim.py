@@ -59,9 +59,13 @@ class SimulatedVehicle:
         self._disturbance = spec.disturbance_psd
         self._disturbance_rng = np.random.default_rng(spec.seed + DISTURBANCE_SEED_OFFSET)
         self._M = self.plant.model.M
+        # the white noise's standard deviation per step, the same expression every step
+        self._disturbance_sigma = None if self._disturbance is None else np.sqrt(self._disturbance / self.step_s)
         #: the wrench the plant flew the last step under (disturbance included): what makes
         #: the accelerations an IMU measures now, at the end of that step
         self.last_wrench_body = np.zeros(6)
+        self._nu_dot: np.ndarray | None = None  # ν̇ now, once asked for (until the next step)
+        self._nu_dot_now = lambda: self.nu_dot_body
 
     @property
     def t(self) -> float:
@@ -79,17 +83,22 @@ class SimulatedVehicle:
     @property
     def nu_dot_body(self) -> np.ndarray:
         """ν̇ now (6,), m/s² and rad/s² in body: the model's derivative at the present state
-        under the wrench of the step that ended here (the thrusters' and the disturbance's)."""
-        plant = self.plant
-        x = np.concatenate((plant.eta_ned, plant.nu_body))
-        return state_derivative(x, self.last_wrench_body, np.asarray(plant.current_ned(), dtype=np.float64), plant.model.packed)[6:12]
+        under the wrench of the step that ended here (the thrusters' and the disturbance's).
+        Computed once per step, when first asked for (read-only)."""
+        if self._nu_dot is None:
+            plant = self.plant
+            x = np.concatenate((plant.eta_ned, plant.nu_body))
+            nu_dot = state_derivative(x, self.last_wrench_body, np.asarray(plant.current_ned(), dtype=np.float64), plant.model.packed)[6:12]
+            nu_dot.flags.writeable = False
+            self._nu_dot = nu_dot
+        return self._nu_dot
 
     def sense(self) -> list[Sample]:
         """Measure the true state now; the samples whose delivery time has come."""
         if self.suite is None:
             return []
         t = self.t
-        self.suite.measure(t, self.plant.eta_ned, self.plant.nu_body, self.nu_dot_body)
+        self.suite.measure(t, self.plant.eta_ned, self.plant.nu_body, self._nu_dot_now)  # ν̇ only when an IMU is due
         return self.suite.deliver(t)
 
     def actuate(self, *, tau_body: np.ndarray | None = None, pwm_wire_us: np.ndarray | None = None) -> np.ndarray:
@@ -105,10 +114,11 @@ class SimulatedVehicle:
 
     def advance(self, wrench_body: np.ndarray) -> None:
         """One plant step under ``wrench_body`` plus the disturbance."""
-        if self._disturbance is not None:  # white acceleration noise: the filter's process noise, made real
-            wrench_body = wrench_body + self._M @ (np.sqrt(self._disturbance / self.step_s) * self._disturbance_rng.standard_normal(6))
+        if self._disturbance_sigma is not None:  # white acceleration noise: the filter's process noise, made real
+            wrench_body = wrench_body + self._M @ (self._disturbance_sigma * self._disturbance_rng.standard_normal(6))
         self.plant.advance(wrench_body)
         self.last_wrench_body = np.asarray(wrench_body, dtype=np.float64).copy()
+        self._nu_dot = None
 
 
 def build_autopilot(scenario: Scenario, law_name: str, *, mode: Mode | None = Mode.AUTO, armed: bool = True) -> Autopilot:

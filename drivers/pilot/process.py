@@ -5,7 +5,10 @@ out; control time from the frames, never the wall clock), the **GCS link**, wher
 MAVLink vehicle (:class:`~drivers.mavlink.gcs.GroundStationServer`), and CAN (thrusters on
 DroneCAN ESCs, and sensors). One thread, one ``select`` over the sockets: each closed HIL
 frame runs one cycle of the :class:`~autopilot.loop.Autopilot` and is answered at once;
-ground-station messages and telemetry are served in between.
+ground-station messages and telemetry are served in between (telemetry and the watches at
+most every :data:`HOUSEKEEPING_PERIOD_S`). In lockstep, while frames come soon after the
+answers, the loop polls the HIL socket for the next one before it sleeps in ``select``
+(:class:`~drivers.mavlink.link.SpinPolicy`, at most :data:`LOCKSTEP_SPIN_S`).
 
 Lockstep or real time is the pilot's to know (``lockstep``): in lockstep the plant waits for
 every answer, so every timeout (the ground station's heartbeat, the sticks) runs on control
@@ -35,7 +38,7 @@ from drivers.can.dronecan_codec import RawCommandUnits, raw_command, samples_fro
 from drivers.mavlink.frames import FrameDecoder
 from drivers.mavlink.gcs import GroundStationServer
 from drivers.mavlink.hil import ActuatorChannels, Origin, hil_actuator_controls
-from drivers.mavlink.link import UdpLink
+from drivers.mavlink.link import SpinPolicy, StepProfile, UdpLink
 from drivers.mavlink.protocol import SIM_SYSTEM_ID, VEHICLE_SYSTEM_ID, dialect
 from drivers.mavlink.tlog import TlogWriter
 from drivers.pilot.clock import Clock
@@ -46,6 +49,12 @@ from drivers.pilot.watchdog import LoopWatchdog
 
 #: no sensor frame for this long (wall clock) once they flowed: the plant is gone, say so
 HIL_SILENT_S = 1.0
+#: the longest a lockstep pilot polls for the next frame before it sleeps (s); it polls at
+#: all only while frames come that soon after its answers (:class:`SpinPolicy`)
+LOCKSTEP_SPIN_S = 0.0005
+#: the loop's housekeeping (telemetry streams, the watches) at most this often (s), however
+#: fast lockstep frames come: a stream faster than 1 kHz is sent at 1 kHz
+HOUSEKEEPING_PERIOD_S = 0.001
 
 
 class Pilot:
@@ -71,8 +80,11 @@ class Pilot:
         signing=None,
         keep_record: bool = True,
         listeners: list[LinkListener] | None = None,
+        system_id: int = VEHICLE_SYSTEM_ID,
     ):
         self.config = config
+        #: our MAVLink system id on both links (a swarm's vehicles are 1..N)
+        self.system_id = system_id
         self.clock = clock or Clock()
         self.log = log
         self.lockstep = lockstep
@@ -102,7 +114,7 @@ class Pilot:
             params_text = self.params_path.read_text()
         if params_text:
             self._startup_problems = self.autopilot.params.load_text(params_text, source=str(self.params_path or "params"))
-        self.server = GroundStationServer(self.autopilot, self.origin, system_id=VEHICLE_SYSTEM_ID, store_params=self._store_params,
+        self.server = GroundStationServer(self.autopilot, self.origin, system_id=system_id, store_params=self._store_params,
                                           gcs_system_ids=gcs_system_ids)
         self.signing = signing
         self._signing_saved_at = -1e9
@@ -143,8 +155,10 @@ class Pilot:
         self._mission_index = -1
         self._last_actuator: bytes | None = None
         self._pending: list = []
-        self.spin_s = 0.002
-        self._spin_until = 0.0
+        #: in lockstep, how long to poll the HIL link for the next frame before sleeping
+        self.spin = SpinPolicy(LOCKSTEP_SPIN_S)
+        self._answered_at = 0.0
+        self._housekept_at = -1e9
         self.loop_alive_at = self.clock.monotonic()
         self.watchdog = LoopWatchdog(
             n_thrusters=n, armed=lambda: self.autopilot.armed, alive_at=lambda: self.loop_alive_at, neutral=self._watchdog_neutral,
@@ -162,12 +176,15 @@ class Pilot:
             warm_up(config, law)
         holder: list[Pilot] = []
         hil_log = TlogWriter(hil_tlog, lambda: holder[0]._t_control if holder else 0.0) if hil_tlog else None
-        # the plant is system 1 (it simulates this vehicle); nobody else may take the HIL link
-        hil_link = UdpLink(hil, system_id=VEHICLE_SYSTEM_ID, component_id=dialect.MAV_COMP_ID_AUTOPILOT1, tlog=hil_log, peer_system=SIM_SYSTEM_ID)
+        # the plant simulates this vehicle, so it speaks as our system id (1 alone); nobody
+        # else may take the HIL link
+        system_id = kwargs.get("system_id", VEHICLE_SYSTEM_ID)
+        plant_system = SIM_SYSTEM_ID if system_id == VEHICLE_SYSTEM_ID else system_id
+        hil_link = UdpLink(hil, system_id=system_id, component_id=dialect.MAV_COMP_ID_AUTOPILOT1, tlog=hil_log, peer_system=plant_system)
         gcs_link = None
         if gcs:
             gcs_log = TlogWriter(gcs_tlog, clock.wall) if gcs_tlog else None
-            gcs_link = UdpLink(gcs, system_id=VEHICLE_SYSTEM_ID, component_id=dialect.MAV_COMP_ID_AUTOPILOT1, tlog=gcs_log)
+            gcs_link = UdpLink(gcs, system_id=system_id, component_id=dialect.MAV_COMP_ID_AUTOPILOT1, tlog=gcs_log)
         listeners = []
         recorder = None
         if record_dir is not None:
@@ -176,6 +193,7 @@ class Pilot:
             recorder = Recorder(record_dir, clock=clock.wall)
             listeners.append(recorder)
         pilot = cls(config, law, hil_link=hil_link, gcs_link=gcs_link, clock=clock, listeners=listeners, **kwargs)
+        pilot.profile = hil_link.profile = StepProfile.from_environment("pilot")
         holder.append(pilot)
         pilot.recorder = recorder
         if recorder is not None:
@@ -188,6 +206,8 @@ class Pilot:
         return pilot
 
     recorder = None
+    #: where each lockstep step's wall time goes (None: not measured)
+    profile: StepProfile | None = None
 
     # ----------------------------------------------------------------------------------
     # what crosses the links
@@ -283,14 +303,21 @@ class Pilot:
 
     def on_hil_message(self, msg, now: float) -> bool:
         """One message from the plant, received at ``now``; whether it closed a frame."""
+        prof = self.profile
+        if prof is not None:
+            prof.lap("record")  # the stamp and the listeners (_heard)
         if msg.get_type() == "HIL_SENSOR" and msg.time_usec == self.decoder.last_tick_usec and self._last_actuator is not None:
             self.hil.send_bytes(self._last_actuator)  # the plant re-sent a frame: our answer was lost
             self.resent += 1
             return False
         samples, tick = self.decoder.decode(msg)
         self._pending.extend(samples)
+        if prof is not None:
+            prof.lap("decode")
         if tick is None:
             return False
+        if prof is not None and self.cycles == 0:
+            prof.restart()  # the steps start with the first frame
         if self._can_sensor_msgs:  # CAN sensors: dated by their arrival, this tick
             for got in self._can_sensor_msgs:
                 self._pending.extend(samples_from(got, tick, delays_s=self.delays, names=self.can_names))
@@ -303,8 +330,12 @@ class Pilot:
         self.server.check_timeouts(tick if self.lockstep else now)
         self._last_frame_at = now
         out = self.autopilot.cycle(tick, link_t=tick if self.lockstep else now)
+        if prof is not None:
+            prof.lap("cycle")
         if self.can_thrusters:  # thrusters on CAN: the HIL message then only closes the step
             self.esc.command(self.cycles, self.raw_units.raw(out.commands.pwm_us))
+            if prof is not None:
+                prof.lap("CAN commands")
         if out.commands is not None:
             actuators = self.hil_channels.message(tick, out.commands.pwm_us, armed=out.armed, lockstep=True)
         else:
@@ -314,6 +345,9 @@ class Pilot:
         self.cycles += 1
         if self.keep_record:
             self.record.add(out)
+        if prof is not None:
+            prof.lap("record")
+            prof.step()
         replies = self.server.on_cycle(out)
         if self.autopilot.mission and self.autopilot.mission_current != self._mission_index:
             self._mission_index = self.autopilot.mission_current
@@ -325,6 +359,8 @@ class Pilot:
         for event in out.events:
             self.log(f"[{event.t:9.3f}] {event.severity.name}: {event.text}")
         self._send_gcs(replies)
+        if prof is not None:
+            prof.lap("telemetry")
         return True
 
     def _on_gcs(self) -> None:
@@ -426,29 +462,53 @@ class Pilot:
         self.alive()
         self.watchdog.start()
         perf = self.clock.perf
+        prof = self.profile
+        if prof is not None:
+            prof.restart()
         while not self._stop:
             self.alive()
             now = wall()
             if ends is not None and now >= ends:
                 break
+            if prof is not None:
+                prof.lap("loop")
             if self.esc is not None:
                 self._on_can()
-            self.housekeeping(now)
-            if self._spin_until > perf():
-                # lockstep: the next frame comes within a fraction of a millisecond; polling
-                # for it is cheaper than waking up from select
-                if self._on_hil():
-                    self._spin_until = perf() + self.spin_s
-                ready, _, _ = select.select(sockets[1:], [], [], 0.0) if len(sockets) > 1 else ([], [], [])
+                if prof is not None:
+                    prof.lap("CAN")
+            # not every turn: a lockstep turn is a step (on the monotonic clock alive() just read)
+            if self.loop_alive_at - self._housekept_at >= HOUSEKEEPING_PERIOD_S:
+                self._housekept_at = self.loop_alive_at
+                self.housekeeping(now)
+                if prof is not None:
+                    prof.lap("housekeeping")
+            hil_ready = False
+            if self.lockstep and self.cycles and (window := self.spin.window()) > 0.0:
+                # the next frame comes soon after our answer: polling for it is cheaper than
+                # waking up from select (bounded: the policy stops when frames come slowly)
+                deadline = perf() + window
+                poll = self.hil.poll
+                while not (hil_ready := poll(0.0)) and perf() < deadline:
+                    pass
+            if hil_ready:
+                ready = [self.hil.sock] + ([self.gcs.sock] if self.gcs is not None and self.gcs.poll(0.0) else [])
             else:
                 try:
                     ready, _, _ = select.select(sockets, [], [], 0.02)
                 except InterruptedError:
                     continue
-            if self.hil.sock in ready and self._on_hil():
-                self._spin_until = perf() + self.spin_s
+            if prof is not None:
+                prof.lap("wait")
+            if self.hil.sock in ready:
+                arrived = perf()
+                if self._on_hil():
+                    if self._answered_at:  # how soon after our last answer this frame came
+                        self.spin.waited(arrived - self._answered_at)
+                    self._answered_at = perf()
             if self.gcs is not None and self.gcs.sock in ready:
                 self._on_gcs()
+                if prof is not None:
+                    prof.lap("ground station")
 
     # ----------------------------------------------------------------------------------
     # at the end
@@ -470,6 +530,8 @@ class Pilot:
         return out
 
     def close(self) -> None:
+        if self.profile is not None:
+            self.profile.save()
         self.watchdog.stop()
         if self.signing is not None and self.gcs is not None:
             from drivers.mavlink.signing import save_timestamp
@@ -489,4 +551,4 @@ def install_signal_handlers(pilot: Pilot) -> None:
     signal.signal(signal.SIGINT, pilot.stop)
 
 
-__all__ = ["HIL_SILENT_S", "Event", "Pilot", "install_signal_handlers"]
+__all__ = ["HIL_SILENT_S", "LOCKSTEP_SPIN_S", "Event", "Pilot", "install_signal_handlers"]
