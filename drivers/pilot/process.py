@@ -185,6 +185,7 @@ class Pilot:
         if gcs:
             gcs_log = TlogWriter(gcs_tlog, clock.wall) if gcs_tlog else None
             gcs_link = UdpLink(gcs, system_id=system_id, component_id=dialect.MAV_COMP_ID_AUTOPILOT1, tlog=gcs_log)
+            gcs_link.parser.fast = False  # a ground station's link is pymavlink's alone
         listeners = []
         recorder = None
         if record_dir is not None:
