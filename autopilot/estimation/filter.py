@@ -352,7 +352,7 @@ class NavigationFilter:
             self._t, self._newest, math.nan if arrived_t is None else float(arrived_t), self.config.surface_pressure_pa,
             self.config.water_density_kg_m3 * GRAVITY, MAX_FUTURE_S,
         )
-        names, counters, last_t = self._names, self._counter_list, self._last_t
+        counters, last_t = self._counter_list, self._last_t
         for k in range(n):
             outcome = rows[k, kernels.R_OUTCOME]
             if outcome == kernels.QUEUED or outcome == kernels.UNUSED:
