@@ -177,10 +177,10 @@ def estimation() -> list[Measurement]:
     return rows
 
 
-from benchmarks import batch, campaign, can, codecs, cycle, durability, ftp, laws, load, lockstep_profile, replay, sitl_mavlink  # noqa: E402  (here, beside the STAGES list that uses them)
+from benchmarks import batch, campaign, can, codecs, cycle, durability, ftp, laws, load, lockstep_profile, replay, sitl_mavlink, swarm  # noqa: E402  (here, beside the STAGES list that uses them)
 
 STAGES = [
     plant_step, law_evaluation, compare_wall, allocation, estimation,
     *sitl_mavlink.STAGES, *cycle.STAGES, *codecs.STAGES, *lockstep_profile.STAGES, *can.STAGES, *replay.STAGES, *batch.STAGES, *campaign.STAGES,
-    *load.STAGES, *durability.STAGES, *laws.STAGES, *ftp.STAGES,
+    *load.STAGES, *durability.STAGES, *laws.STAGES, *ftp.STAGES, *swarm.STAGES,
 ]

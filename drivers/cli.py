@@ -464,7 +464,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from sitl.report import all_rows, summary_lines, verdicts, write_report
     from drivers.run import run_two_process
     from sitl.scenario import load_scenario
+    from sitl.swarm import is_swarm_file
 
+    if is_swarm_file(args.scenario):  # several vehicles: one plant, a pilot each, one ground-station endpoint
+        from drivers.swarm.run import cmd_run_swarm
+
+        return cmd_run_swarm(args)
     scenario = load_scenario(args.scenario)
     laws = args.laws or ([args.law] if args.law else [scenario.control.laws[0]])
     for law in laws:

@@ -69,6 +69,7 @@ from autopilot.configuration import (
     with_sensor_delays,
 )
 from autopilot.control import ControlLaw, build_law
+from autopilot.errors import ConfigError
 from autopilot.estimation.config import EstimatorConfig, estimator_config_from_table
 from autopilot.model.vehicle import FIDELITIES, VehicleModel, VehicleParams
 from autopilot.reference import Reference, reference_from_config
@@ -173,7 +174,11 @@ class Scenario:
 
 def load_scenario(name_or_path: str | Path) -> Scenario:
     """Read and validate a scenario file (a name in ``configs/scenarios`` or a path)."""
+    from sitl.swarm import is_swarm_file  # (sitl.swarm builds on this module)
+
     path = resolve("scenarios", name_or_path)
+    if is_swarm_file(path):
+        raise ConfigError(f"{path}: a swarm, not one vehicle: `auvbridge run {Path(path).stem}` flies it")
     return scenario_from_config(read_toml(path), source=str(path))
 
 

@@ -8,6 +8,7 @@ import pytest
 from autopilot.errors import ConfigError
 from autopilot.configfiles import PROJECT_CONFIGS, available, read_toml
 from sitl.scenario import load_scenario, scenario_from_config
+from sitl.swarm import is_swarm_file, load_swarm
 
 SCENARIO_DIR = PROJECT_CONFIGS / "scenarios"
 
@@ -23,6 +24,12 @@ def _load(raw):
 
 @pytest.mark.parametrize("name", available("scenarios"))
 def test_every_shipped_scenario_loads(name):
+    if is_swarm_file(name):  # each of its vehicles is a scenario, and loads as one
+        swarm = load_swarm(name)
+        assert len(swarm.vehicles) >= 2
+        with pytest.raises(ConfigError, match="a swarm, not one vehicle"):
+            load_scenario(name)
+        return
     scenario = load_scenario(name)
     assert scenario.steps == round(scenario.duration_s / scenario.step_s)
     for law in scenario.control.laws:

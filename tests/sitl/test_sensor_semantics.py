@@ -14,9 +14,11 @@ from autopilot.configfiles import PROJECT_CONFIGS
 from autopilot.model.constants import GRAVITY
 from sitl.scenario import load_scenario
 from sitl.sensors import SensorModel, SensorSuite, specific_force_body
+from sitl.swarm import is_swarm_file
 from sitl.vehicle_sim import SimulatedVehicle
 
-SCENARIOS = sorted(p.stem for p in (PROJECT_CONFIGS / "scenarios").glob("*.toml"))
+#: every single-vehicle scenario (a swarm file holds several, each checked by its own tests)
+SCENARIOS = sorted(p.stem for p in (PROJECT_CONFIGS / "scenarios").glob("*.toml") if not is_swarm_file(p))
 HIL_SCENARIOS = ["seed-path1-t200", "seed-path2-t200", "bluerov2-heavy-path1", "bluerov2-heavy-path2", "bluerov2-heavy-mission"]
 
 
