@@ -249,6 +249,13 @@ def _check_pilot(args: argparse.Namespace) -> str | None:
 def _check_run(args: argparse.Namespace) -> str | None:
     if args.law and args.laws:
         return "give --law or --laws, not both"
+    if args.gcs_client:
+        from sitl.swarm import is_swarm_file
+
+        if not is_swarm_file(args.scenario):
+            return "argument --gcs-client: only for a swarm (one vehicle's run has its scripted ground station; `auvbridge pilot --gcs` serves one)"
+        if any(not c.startswith("udpout:") for c in args.gcs_client):
+            return "argument --gcs-client: give udpout:HOST:PORT (where the ground station listens)"
     return _output_problem("--out", args.out, folder=True)
 
 
@@ -508,10 +515,27 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _is_swarm_record(path: str) -> bool:
+    import tomllib
+
+    from drivers.replay import FILES
+
+    folder = Path(path).parent if Path(path).is_file() else Path(path)
+    try:
+        return "swarm" in tomllib.loads((folder / FILES["meta"]).read_text())
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return False  # replay() says what is wrong with it
+
+
 def _cmd_replay(args: argparse.Namespace) -> int:
     from drivers.replay import ReplayError, compare, load_outputs, movement_summary, replay, save_outputs
 
-    result = replay(args.record)  # a record with no valid input: a ReplayError saying what it holds
+    if _is_swarm_record(args.record):  # a swarm vehicle's: replayed through its swarm pilot
+        from drivers.swarm.replay import replay_swarm_vehicle
+
+        result = replay_swarm_vehicle(args.record)
+    else:
+        result = replay(args.record)  # a record with no valid input: a ReplayError saying what it holds
     cut = [link for link, was in result.truncated.items() if was]
     print(
         f"replay: {sum(result.inputs.values())} inputs ({', '.join(f'{k} {v}' for k, v in result.inputs.items())}), "
@@ -570,8 +594,11 @@ def _cmd_ardusub_log(args: argparse.Namespace) -> int:
 
 
 def _cmd_campaign(args: argparse.Namespace) -> int:
+    from autopilot.configfiles import read_toml, resolve
     from sitl.campaign import claim, load_campaign, run_campaign, summarise, write_report
 
+    if "swarm" in read_toml(resolve("campaigns", args.campaign)):  # a swarm's parameters: its own runner
+        return _cmd_swarm_campaign(args)
     spec = load_campaign(args.campaign)
     out = Path(args.out) if args.out else Path("out") / f"campaign-{spec.name}"
     out.mkdir(parents=True, exist_ok=True)
@@ -588,6 +615,29 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
           f"{summary['failed']} failed")
     print(f"  {claim(spec, summary)}")
     print(f"report: {files['report']}")
+    return 0
+
+
+def _cmd_swarm_campaign(args: argparse.Namespace) -> int:
+    from sitl.swarm_campaign import load_swarm_campaign, run_swarm_campaign, write_swarm_campaign_report
+
+    campaign = load_swarm_campaign(args.campaign)
+    out = Path(args.out) if args.out else Path("out") / f"campaign-{campaign.name}"
+    out.mkdir(parents=True, exist_ok=True)
+    if args.resume:
+        raise AuvbridgeError("--resume: a swarm campaign runs whole (remove its results.csv to run it again)")
+    runs = campaign.runs()
+    print(f"swarm campaign: {campaign.name}: {len(runs)} runs of {campaign.swarm.name} "
+          f"({len(campaign.swarm.vehicles)} vehicles); results stream to {out / 'results.csv'}", flush=True)
+    bar = _Progress(delay_s=0.0)
+    started = time.perf_counter()
+    rows = run_swarm_campaign(campaign, out / "results.csv", scheduler=args.scheduler, workers=args.workers,
+                              progress=lambda done, total: bar("runs", done / total if total else 1.0))
+    report = write_swarm_campaign_report(campaign, rows, out)
+    failed = sum(1 for r in rows if r.get("status") != "ok")
+    flown_badly = sum(1 for r in rows if r.get("status") == "ok" and not int(r.get("ok", 0)))
+    print(f"swarm campaign: {len(rows)} runs in {time.perf_counter() - started:.1f} s; {failed} failed to run, {flown_badly} flights failed")
+    print(f"report: {report}")
     return 0
 
 
@@ -770,6 +820,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--laws", nargs="+", type=_law, metavar="LAW", help="fly each of these laws in turn, one report")
     run.add_argument("--out", metavar="DIR", help="output folder (default: a new folder out/run-SCENARIO-UTC)")
     run.add_argument("--links", type=_links_config, metavar="LINKS", help="links config for both processes, e.g. sitl-can: thrusters on DroneCAN (udp_multicast)")
+    run.add_argument("--gcs-client", type=_endpoint, action="append", metavar="udpout:HOST:PORT",
+                     help="a swarm: a ground station listening there (QGroundControl: udpout:127.0.0.1:14550) gets every vehicle; repeatable")
     run.set_defaults(func=_cmd_run, check=_check_run)
 
     rep = sub.add_parser(

@@ -122,7 +122,8 @@ class ScriptedGcs:
         """Send a COMMAND_LONG; its COMMAND_ACK result."""
         p = list(params) + [0.0] * (7 - len(params))
         self.link.send(dialect.MAVLink_command_long_message(self.target, dialect.MAV_COMP_ID_AUTOPILOT1, command, 0, *p))
-        ack = self.wait_for("COMMAND_ACK", timeout_s, lambda m: m.command == command)
+        # the target's answer: with several vehicles on the link, another's ACK is not ours
+        ack = self.wait_for("COMMAND_ACK", timeout_s, lambda m: m.command == command and m.get_srcSystem() == self.target)
         return ack.result
 
     def set_mode(self, mode: int) -> int:
@@ -133,7 +134,7 @@ class ScriptedGcs:
 
     def set_param(self, name: str, value: float, timeout_s: float = 5.0) -> float:
         self.link.send(dialect.MAVLink_param_set_message(self.target, dialect.MAV_COMP_ID_AUTOPILOT1, name.encode(), value, dialect.MAV_PARAM_TYPE_REAL32))
-        return self.wait_for("PARAM_VALUE", timeout_s, lambda m: m.param_id == name).param_value
+        return self.wait_for("PARAM_VALUE", timeout_s, lambda m: m.param_id == name and m.get_srcSystem() == self.target).param_value
 
     def close(self) -> None:
         self.link.close()

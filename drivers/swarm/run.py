@@ -191,7 +191,13 @@ def cmd_run_swarm(args) -> int:
     out_dir = Path(args.out) if args.out else Path("out") / f"run-{swarm.name}-{datetime.now(timezone.utc):%Y%m%dT%H%M%SZ}"
     print(f"run: {swarm.name} ({len(swarm.vehicles)} vehicles, {swarm.duration_s:g} s, step {swarm.step_s:g} s), {law}, "
           f"one plant and {len(swarm.vehicles)} pilots over UDP MAVLink in lockstep", flush=True)
-    run = run_swarm(args.scenario, swarm, law, out_dir)
+    clients = []
+    for endpoint in getattr(args, "gcs_client", None) or ():
+        from drivers.mavlink.link import parse_endpoint
+
+        _, host, port = parse_endpoint(endpoint)
+        clients.append((host, port))
+    run = run_swarm(args.scenario, swarm, law, out_dir, clients=tuple(clients))
     files = write_swarm_report(swarm, law, run.results, out_dir / "acoustic.npz", out_dir)
     from sitl.swarm_report import swarm_verdict
 

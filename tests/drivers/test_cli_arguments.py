@@ -120,6 +120,12 @@ BAD = [
     (["run", "seed-path1-t200", "--links", "nosuch"], ["--links", "nosuch"]),
     (["run", "seed-path1-t200", "--out", "{empty}"], ["--out", "{empty}", "not a folder"]),
     (["run", "seed-path1", "--out", "{folder}/run"], ["seed-path1", "ideal actuators", "auvbridge compare seed-path1"]),
+    (["run", "seed-path1-t200", "--gcs-client", "udpout:127.0.0.1:14550"], ["--gcs-client", "only for a swarm"]),
+    (["run", "swarm-triangle", "--gcs-client", "udpin:127.0.0.1:14550"], ["--gcs-client", "udpout:HOST:PORT"]),
+    (["run", "swarm-triangle", "--gcs-client", "udpout:127.0.0.1:0"], ["--gcs-client", "port must be in 1..65535"]),
+    (["run", "swarm-triangle", "--laws", "pd", "computed-torque"], ["one law on every vehicle", "--law"]),
+    (["compare", "swarm-triangle"], ["a swarm, not one vehicle", "auvbridge run swarm-triangle"]),
+    (["campaign", "swarm-triangle-comms", "--resume"], ["--resume", "runs whole"]),
     # replay
     (["replay"], ["record", "required"]),
     (["replay", "{missing}"], ["record", "{missing}", "no such file or folder"]),
