@@ -1,8 +1,10 @@
 """The batch runner's speed (sitl.batch).
 
 Goals, set for two cores (the parallel kernel's gain grows with them): the batch plant steps
-1,000 vehicles at >= 1.5 M vehicle-steps per second (<= 0.667 µs per vehicle-step, checks
-included), >= 3x the single-vehicle ``Plant.advance`` measured in the same run. The truth-fed
+1,000 vehicles at >= 5 M vehicle-steps per second (<= 0.2 µs per vehicle-step, checks
+included), >= 3x the single-vehicle ``Plant.advance`` measured in the same run. Beside it, the
+row kernel ``batch_rk4_step_serial`` (``rk4_vehicle_step`` per vehicle) the plant's blocks
+replaced, on the same vehicles, so that the gain of the structure of arrays shows. The truth-fed
 closed loop through ``run_batch_truth`` is reported in runs per second beside
 ``run_closed_loop``'s, without a goal.
 """
@@ -18,11 +20,11 @@ import numpy as np
 from autopilot.model.vehicle import VehicleModel
 from benchmarks.harness import Measurement, summarise
 from autopilot.configfiles import load_vehicle
-from sitl.batch import BatchPlant, batch_rk4_step, run_batch_truth
+from sitl.batch import BatchPlant, batch_rk4_step, batch_rk4_step_serial, run_batch_truth
 from sitl.plant import Plant
 
 VEHICLES = 1000
-VEHICLE_STEPS_PER_S_GOAL = 1.5e6
+VEHICLE_STEPS_PER_S_GOAL = 5e6
 SPEED_UP_GOAL = 3.0
 CAMPAIGN_RUNS = 50
 
@@ -85,7 +87,14 @@ def batch_plant() -> list[Measurement]:
         "µs",
         _timed(lambda: None, lambda _: batch_rk4_step(X, tau, current, 0.01, packed), blocks=1, calls=500, per=VEHICLES),
         None,
-        "per vehicle-step, the parallel kernel alone",
+        "per vehicle-step, the row kernel, parallel",
+    )
+    rows_serial = summarise(
+        f"batch_rk4_step_serial {VEHICLES} veh, no checks",
+        "µs",
+        _timed(lambda: None, lambda _: batch_rk4_step_serial(X, tau, current, 0.01, packed), blocks=1, calls=500, per=VEHICLES),
+        None,
+        "per vehicle-step, the row kernel, one thread (compare parallel=False above)",
     )
 
     def make_single() -> list[Plant]:
@@ -108,7 +117,7 @@ def batch_plant() -> list[Measurement]:
         note=f"per vehicle-step: {1.0 / batch.median:.2f} M vehicle-steps/s (goal >= {VEHICLE_STEPS_PER_S_GOAL / 1e6:g} M); "
         f"{speed_up:.1f}x Plant.advance (goal >= {SPEED_UP_GOAL:g}x{'' if speed_up >= SPEED_UP_GOAL else ': NOT MET'})",
     )
-    return [batch, parallel, serial, kernel, single, *campaign()]
+    return [batch, parallel, serial, kernel, rows_serial, single, *campaign()]
 
 
 def campaign() -> list[Measurement]:

@@ -20,8 +20,12 @@ laws ``computed-torque`` and ``pd``, no current or a constant one. It refuses (w
 pitch singularity, a wrench the actuated axes cannot give, a diverging plant) is returned as
 a :class:`BatchRunError` in its place; the other runs complete.
 
-:class:`BatchPlant` is the plant part alone: N vehicles, each its own model, stepped by
-:func:`batch_rk4_step` (parallel over the vehicles) or :func:`batch_rk4_step_serial`.
+:class:`BatchPlant` is the plant part alone: N vehicles, each its own model, held as a
+structure of arrays (blocks of :data:`BLOCK` vehicles, one row per state and one column per
+vehicle) and stepped block by block, in parallel over the blocks or on one thread. Its step is
+:func:`rk4_vehicle_step`'s arithmetic, term for term, so each vehicle's state is the
+single-vehicle plant's bit for bit. :func:`batch_rk4_step` (parallel over the vehicles) and
+:func:`batch_rk4_step_serial` step rows ``[eta, nu]`` by :func:`rk4_vehicle_step` itself.
 """
 
 from __future__ import annotations
@@ -40,7 +44,20 @@ from autopilot.control.computed_torque import ComputedTorque
 from autopilot.control.pd import PD
 from autopilot.errors import AuvbridgeError, SingularityError
 from autopilot.linalg import all_finite
-from autopilot.model.dynamics import P_SIZE
+from autopilot.model.dynamics import (
+    P_BUOYANCY,
+    P_D_LIN,
+    P_D_QUAD,
+    P_FULL_RESTORING,
+    P_G_CONST,
+    P_M,
+    P_M_INV,
+    P_R_B,
+    P_R_G,
+    P_SIZE,
+    P_WEIGHT,
+    P_WITH_CORIOLIS,
+)
 from autopilot.model.kinematics import COS_THETA_MIN, check_pitch
 from autopilot.model.vehicle import VehicleModel, VehicleParams
 from autopilot.reference import Reference, SeedPath1, SeedPath2, Setpoint
@@ -111,30 +128,201 @@ def batch_rk4_step_serial(X, TAU, CURRENT, dt, PACKED):
     return out
 
 
-#: codes of :func:`_first_invalid`
+#: why a vehicle's next state is not valid (:func:`_step_block`)
 _OK, _NOT_FINITE, _PITCH = 0, 1, 2
+
+# --------------------------------------------------------------------------------------
+# The plant as a structure of arrays: per block of up to BLOCK vehicles, X (12, width) with
+# one row per state and one column per vehicle, the packed models (P_SIZE, width), the
+# wrenches (6, width) and the NED currents (3, width). The width is the largest block's
+# count plus a few unused columns, so that no row stride is a power of two: with 128 or 256
+# columns the hundred rows of P a vehicle reads fall in the same few L1 cache sets and evict
+# one another. The vehicles of one block share the model's two
+# switches (Coriolis, full restoring), so the loops over a block's columns do not branch per
+# vehicle. Row by row this is rk4_vehicle_step (state_derivative_into) with the same
+# operations in the same order, hence the same bits; only the loops are turned inside out.
+
+#: vehicles per block of the structure-of-arrays plant
+BLOCK = 256
+
+
+def _width(count: int) -> int:
+    """Columns of a block holding ``count`` vehicles: a row stride that is not a multiple of 128 bytes."""
+    width = count + 4
+    return width + 4 if width % 16 == 0 else width
 
 
 @njit(cache=True)
-def _first_invalid(X):
-    """(first vehicle whose state is not finite or at the pitch singularity, why) or (-1, 0)."""
-    for i in range(X.shape[0]):
-        for j in range(X.shape[1]):
-            if not np.isfinite(X[i, j]):
-                return i, _NOT_FINITE
-        if not abs(math.cos(X[i, 4])) >= COS_THETA_MIN:
-            return i, _PITCH
+def _derivative_block(X, TAU, C, P, out, trig, count, full_restoring, with_coriolis):
+    """:func:`~autopilot.model.dynamics.state_derivative_into` of the first ``count``
+    columns of ``X`` (12, width) into ``out`` (12, width); ``trig`` (6, width) is scratch."""
+    for i in range(count):
+        trig[0, i] = math.cos(X[3, i])
+        trig[1, i] = math.sin(X[3, i])
+        trig[2, i] = math.cos(X[4, i])
+        trig[3, i] = math.sin(X[4, i])
+        trig[4, i] = math.cos(X[5, i])
+        trig[5, i] = math.sin(X[5, i])
+    for i in range(count):
+        cphi = trig[0, i]
+        sphi = trig[1, i]
+        cth = trig[2, i]
+        sth = trig[3, i]
+        cpsi = trig[4, i]
+        spsi = trig[5, i]
+        r00 = cpsi * cth
+        r01 = -spsi * cphi + cpsi * sth * sphi
+        r02 = spsi * sphi + cpsi * cphi * sth
+        r10 = spsi * cth
+        r11 = cpsi * cphi + sphi * sth * spsi
+        r12 = -cpsi * sphi + sth * spsi * cphi
+        r20 = -sth
+        r21 = cth * sphi
+        r22 = cth * cphi
+        u, v, w, pr, qr, rr = X[6, i], X[7, i], X[8, i], X[9, i], X[10, i], X[11, i]
+        out[0, i] = r00 * u + r01 * v + r02 * w
+        out[1, i] = r10 * u + r11 * v + r12 * w
+        out[2, i] = r20 * u + r21 * v + r22 * w
+        tth = sth / cth
+        out[3, i] = pr + (sphi * qr + cphi * rr) * tth
+        out[4, i] = cphi * qr - sphi * rr
+        out[5, i] = (sphi * qr + cphi * rr) / cth
+        c0, c1, c2 = C[0, i], C[1, i], C[2, i]
+        uc = r00 * c0 + r10 * c1 + r20 * c2
+        vc = r01 * c0 + r11 * c1 + r21 * c2
+        wc = r02 * c0 + r12 * c1 + r22 * c2
+        n0 = u - uc
+        n1 = v - vc
+        n2 = w - wc
+        h0 = TAU[0, i] - (P[P_D_LIN, i] + P[P_D_QUAD, i] * abs(n0)) * n0
+        h1 = TAU[1, i] - (P[P_D_LIN + 1, i] + P[P_D_QUAD + 1, i] * abs(n1)) * n1
+        h2 = TAU[2, i] - (P[P_D_LIN + 2, i] + P[P_D_QUAD + 2, i] * abs(n2)) * n2
+        h3 = TAU[3, i] - (P[P_D_LIN + 3, i] + P[P_D_QUAD + 3, i] * abs(pr)) * pr
+        h4 = TAU[4, i] - (P[P_D_LIN + 4, i] + P[P_D_QUAD + 4, i] * abs(qr)) * qr
+        h5 = TAU[5, i] - (P[P_D_LIN + 5, i] + P[P_D_QUAD + 5, i] * abs(rr)) * rr
+        if full_restoring:
+            W = P[P_WEIGHT, i]
+            B = P[P_BUOYANCY, i]
+            xg, yg, zg = P[P_R_G, i], P[P_R_G + 1, i], P[P_R_G + 2, i]
+            xb, yb, zb = P[P_R_B, i], P[P_R_B + 1, i], P[P_R_B + 2, i]
+            h0 -= (W - B) * sth
+            h1 -= -(W - B) * cth * sphi
+            h2 -= -(W - B) * cth * cphi
+            h3 -= -(yg * W - yb * B) * cth * cphi + (zg * W - zb * B) * cth * sphi
+            h4 -= (zg * W - zb * B) * sth + (xg * W - xb * B) * cth * cphi
+            h5 -= -(xg * W - xb * B) * cth * sphi - (yg * W - yb * B) * sth
+        else:
+            h0 -= P[P_G_CONST, i]
+            h1 -= P[P_G_CONST + 1, i]
+            h2 -= P[P_G_CONST + 2, i]
+            h3 -= P[P_G_CONST + 3, i]
+            h4 -= P[P_G_CONST + 4, i]
+            h5 -= P[P_G_CONST + 5, i]
+        if with_coriolis:
+            # M nu_r, row by row, summed from 0.0 as the single step's loop sums it
+            m = P_M
+            a0 = 0.0 + P[m, i] * n0 + P[m + 1, i] * n1 + P[m + 2, i] * n2 + P[m + 3, i] * pr + P[m + 4, i] * qr + P[m + 5, i] * rr
+            m = P_M + 6
+            a1 = 0.0 + P[m, i] * n0 + P[m + 1, i] * n1 + P[m + 2, i] * n2 + P[m + 3, i] * pr + P[m + 4, i] * qr + P[m + 5, i] * rr
+            m = P_M + 12
+            a2 = 0.0 + P[m, i] * n0 + P[m + 1, i] * n1 + P[m + 2, i] * n2 + P[m + 3, i] * pr + P[m + 4, i] * qr + P[m + 5, i] * rr
+            m = P_M + 18
+            b0 = 0.0 + P[m, i] * n0 + P[m + 1, i] * n1 + P[m + 2, i] * n2 + P[m + 3, i] * pr + P[m + 4, i] * qr + P[m + 5, i] * rr
+            m = P_M + 24
+            b1 = 0.0 + P[m, i] * n0 + P[m + 1, i] * n1 + P[m + 2, i] * n2 + P[m + 3, i] * pr + P[m + 4, i] * qr + P[m + 5, i] * rr
+            m = P_M + 30
+            b2 = 0.0 + P[m, i] * n0 + P[m + 1, i] * n1 + P[m + 2, i] * n2 + P[m + 3, i] * pr + P[m + 4, i] * qr + P[m + 5, i] * rr
+            h0 -= qr * a2 - rr * a1
+            h1 -= rr * a0 - pr * a2
+            h2 -= pr * a1 - qr * a0
+            h3 -= (n1 * a2 - n2 * a1) + (qr * b2 - rr * b1)
+            h4 -= (n2 * a0 - n0 * a2) + (rr * b0 - pr * b2)
+            h5 -= (n0 * a1 - n1 * a0) + (pr * b1 - qr * b0)
+        for r in range(6):
+            m = P_M_INV + 6 * r
+            out[6 + r, i] = 0.0 + P[m, i] * h0 + P[m + 1, i] * h1 + P[m + 2, i] * h2 + P[m + 3, i] * h3 + P[m + 4, i] * h4 + P[m + 5, i] * h5
+        out[6, i] -= qr * wc - rr * vc
+        out[7, i] -= rr * uc - pr * wc
+        out[8, i] -= pr * vc - qr * uc
+
+
+@njit(cache=True)
+def _step_block(X, TAU, C, dt, P, count, full_restoring, with_coriolis, K, XT, trig, OUT, ORIG):
+    """One RK4 step of a block's first ``count`` vehicles into ``OUT``; returns (the lowest
+    vehicle number, by ``ORIG``, whose next state is not finite or at the pitch singularity,
+    why) or (-1, _OK)."""
+    _derivative_block(X, TAU, C, P, K[0], trig, count, full_restoring, with_coriolis)
+    for j in range(12):
+        for i in range(count):
+            XT[j, i] = X[j, i] + 0.5 * dt * K[0, j, i]
+    _derivative_block(XT, TAU, C, P, K[1], trig, count, full_restoring, with_coriolis)
+    for j in range(12):
+        for i in range(count):
+            XT[j, i] = X[j, i] + 0.5 * dt * K[1, j, i]
+    _derivative_block(XT, TAU, C, P, K[2], trig, count, full_restoring, with_coriolis)
+    for j in range(12):
+        for i in range(count):
+            XT[j, i] = X[j, i] + dt * K[2, j, i]
+    _derivative_block(XT, TAU, C, P, K[3], trig, count, full_restoring, with_coriolis)
+    for j in range(12):
+        for i in range(count):
+            OUT[j, i] = X[j, i] + (dt / 6.0) * (K[0, j, i] + 2.0 * K[1, j, i] + 2.0 * K[2, j, i] + K[3, j, i])
+    for i in range(count):  # a block's vehicles are in ascending order: the first found is the lowest
+        for j in range(12):
+            if not np.isfinite(OUT[j, i]):
+                return ORIG[i], _NOT_FINITE
+        if not abs(math.cos(OUT[4, i])) >= COS_THETA_MIN:
+            return ORIG[i], _PITCH
     return -1, _OK
+
+
+@njit(cache=True, parallel=True)
+def _step_blocks(XB, TB, CB, dt, PB, COUNT, FULL, CORIOLIS, KB, XTB, TRIGB, OUTB, ORIGB, BAD, WHY):
+    """:func:`_step_block` of every block, the blocks in parallel; per block its (bad, why)."""
+    for b in prange(XB.shape[0]):
+        BAD[b], WHY[b] = _step_block(XB[b], TB[b], CB[b], dt, PB[b], COUNT[b], FULL[b], CORIOLIS[b], KB[b], XTB[b], TRIGB[b], OUTB[b], ORIGB[b])
+
+
+@njit(cache=True)
+def _step_blocks_serial(XB, TB, CB, dt, PB, COUNT, FULL, CORIOLIS, KB, XTB, TRIGB, OUTB, ORIGB, BAD, WHY):
+    """:func:`_step_blocks` on the calling thread."""
+    for b in range(XB.shape[0]):
+        BAD[b], WHY[b] = _step_block(XB[b], TB[b], CB[b], dt, PB[b], COUNT[b], FULL[b], CORIOLIS[b], KB[b], XTB[b], TRIGB[b], OUTB[b], ORIGB[b])
+
+
+@njit(cache=True)
+def _scatter(values, blocks, block_of, lane_of):
+    """Rows ``values[v]`` (N, m) into the columns of ``blocks`` (n_blocks, m, width); returns
+    the first v whose row is not finite (-1 when every one is)."""
+    bad = -1
+    for v in range(values.shape[0]):
+        b, lane = block_of[v], lane_of[v]
+        for j in range(values.shape[1]):
+            x = values[v, j]
+            if bad < 0 and not np.isfinite(x):
+                bad = v
+            blocks[b, j, lane] = x
+    return bad
+
+
+@njit(cache=True)
+def _gather(blocks, first, block_of, lane_of, out):
+    """Rows ``first .. first + out.shape[1]`` of every vehicle's column into ``out`` (N, m)."""
+    for v in range(out.shape[0]):
+        b, lane = block_of[v], lane_of[v]
+        for j in range(out.shape[1]):
+            out[v, j] = blocks[b, first + j, lane]
 
 
 class BatchPlant:
     """N plants stepped together: vehicle i integrates ``models[i]`` from ``eta0[i]`` (NED)
     and ``nu0[i]`` (body), each (N, 6) or None for zeros, under a constant NED current
-    ``current_ned[i]`` (N, 3, m/s; None for none). ``parallel`` True steps them with
-    :func:`batch_rk4_step`, False with :func:`batch_rk4_step_serial`, None (the default)
-    with whichever was the faster when both were last timed (on two steps of every
+    ``current_ned[i]`` (N, 3, m/s; None for none). The vehicles are held in blocks of
+    :data:`BLOCK` that share the model's switches (so, grouped by fidelity); ``parallel``
+    True steps the blocks in parallel, False on the calling thread, None (the default) with
+    whichever was the faster when both were last timed (on two steps of every
     ``PROBE_EVERY``: the parallel kernel loses when the cores are busy with other work).
-    Either gives the same state, bit for bit. The same checks as
+    Either gives the same state, bit for bit, and the single-vehicle plant's. The same checks as
     :class:`~sitl.plant.Plant`: a bad or non-finite wrench or a diverged state raises
     :class:`PlantError`, the pitch singularity :class:`SingularityError`, naming the
     vehicle; the state is then left as it was.
@@ -156,7 +344,7 @@ class BatchPlant:
         if not (math.isfinite(step_s) and step_s > 0.0):
             raise PlantError(f"step_s must be finite and > 0, got {step_s!r}")
         self._adaptive = parallel is None
-        self._kernel = batch_rk4_step_serial if parallel is False else batch_rk4_step
+        self._kernel = _step_blocks_serial if parallel is False else _step_blocks
         self._probe_ns = [0, 0]
         self.models = tuple(models)
         n = len(self.models)
@@ -164,24 +352,58 @@ class BatchPlant:
             raise PlantError("a batch plant needs at least one vehicle")
         self.step_s = float(step_s)
         self.n = n
-        self._packed = np.ascontiguousarray(np.stack([m.packed for m in self.models]))
-        self._x = np.zeros((n, 12))
+        packed = np.ascontiguousarray(np.stack([m.packed for m in self.models]))
+        x = np.zeros((n, 12))
         if eta0 is not None:
-            self._x[:, 0:6] = _finite_rows(eta0, n, 6, "eta0")
+            x[:, 0:6] = _finite_rows(eta0, n, 6, "eta0")
         if nu0 is not None:
-            self._x[:, 6:12] = _finite_rows(nu0, n, 6, "nu0")
-        self._current = np.zeros((n, 3))
+            x[:, 6:12] = _finite_rows(nu0, n, 6, "nu0")
+        current = np.zeros((n, 3))
         if current_ned is not None:
-            self._current[:] = _finite_rows(current_ned, n, 3, "current_ned")
+            current[:] = _finite_rows(current_ned, n, 3, "current_ned")
             for i, model in enumerate(self.models):
-                if np.any(self._current[i] != 0.0) and not model.supports_current:
+                if np.any(current[i] != 0.0) and not model.supports_current:
                     raise PlantError(f"vehicle {i}: a current needs fidelity 'full'; its model is {model.fidelity!r}")
         for i in range(n):
             try:
-                check_pitch(float(self._x[i, 4]))
+                check_pitch(float(x[i, 4]))
             except SingularityError as exc:
                 raise SingularityError(f"vehicle {i}: {exc}") from exc
+        self._layout(packed)
+        _scatter(x, self._xb, self._block_of, self._lane_of)
+        _scatter(current, self._cb, self._block_of, self._lane_of)
+        _scatter(packed, self._pb, self._block_of, self._lane_of)
         self._steps = 0
+
+    def _layout(self, packed: np.ndarray) -> None:
+        """The blocks: vehicles with the same switches together, in their order, BLOCK to a block."""
+        switches = [(bool(p[P_FULL_RESTORING] != 0.0), bool(p[P_WITH_CORIOLIS] != 0.0)) for p in packed]
+        blocks: list[tuple[tuple[bool, bool], list[int]]] = []
+        for kind in dict.fromkeys(switches):
+            members = [v for v, k in enumerate(switches) if k == kind]
+            blocks += [(kind, members[i : i + BLOCK]) for i in range(0, len(members), BLOCK)]
+        nb = len(blocks)
+        width = _width(max(len(m) for _, m in blocks))
+        self._block_of = np.empty(self.n, dtype=np.int64)
+        self._lane_of = np.empty(self.n, dtype=np.int64)
+        self._orig = np.zeros((nb, width), dtype=np.int64)
+        self._count = np.array([len(m) for _, m in blocks], dtype=np.int64)
+        self._full = np.array([k[0] for k, _ in blocks])
+        self._coriolis = np.array([k[1] for k, _ in blocks])
+        for b, (_, members) in enumerate(blocks):
+            for lane, v in enumerate(members):
+                self._block_of[v], self._lane_of[v] = b, lane
+                self._orig[b, lane] = v
+        self._xb = np.zeros((nb, 12, width))
+        self._next = np.zeros((nb, 12, width))
+        self._tb = np.zeros((nb, 6, width))
+        self._cb = np.zeros((nb, 3, width))
+        self._pb = np.zeros((nb, P_SIZE, width))
+        self._kb = np.zeros((nb, 4, 12, width))
+        self._xtb = np.zeros((nb, 12, width))
+        self._trigb = np.zeros((nb, 6, width))
+        self._bad = np.zeros(nb, dtype=np.int64)
+        self._why = np.zeros(nb, dtype=np.int64)
 
     @property
     def t(self) -> float:
@@ -193,51 +415,58 @@ class BatchPlant:
         tau = np.asarray(tau_body, dtype=np.float64)
         if tau.shape != (self.n, 6):
             raise PlantError(f"tau_body must have shape ({self.n}, 6), got {tau.shape}")
-        if not all_finite(tau):
-            bad = int(np.flatnonzero(~np.isfinite(tau).all(axis=1))[0])
-            raise PlantError(f"vehicle {bad}: tau_body must be finite, got {tau[bad].tolist()}")
-        x = self._integrate(np.ascontiguousarray(tau))
-        bad, why = _first_invalid(x)
+        bad = _scatter(tau, self._tb, self._block_of, self._lane_of)
         if bad >= 0:
+            raise PlantError(f"vehicle {bad}: tau_body must be finite, got {tau[bad].tolist()}")
+        self._integrate()
+        valid = self._bad >= 0
+        if valid.any():
+            k = int(np.argmin(np.where(valid, self._bad, self.n)))
+            bad, why = int(self._bad[k]), int(self._why[k])
             if why == _NOT_FINITE:
                 raise PlantError(f"vehicle {bad}: the plant diverged at t = {self.t:.6g} s (state not finite)")
             try:
-                check_pitch(float(x[bad, 4]))
+                check_pitch(float(self._next[k, 4, self._lane_of[bad]]))
             except SingularityError as exc:
                 raise SingularityError(f"vehicle {bad}: {exc}") from exc
-        self._x = x
+        self._xb, self._next = self._next, self._xb
         self._steps += 1
 
-    def _integrate(self, tau: np.ndarray) -> np.ndarray:
+    def _integrate(self) -> None:
+        """One step of every block from ``_xb`` into ``_next`` (each block's verdict in ``_bad``, ``_why``)."""
+        args = (self._xb, self._tb, self._cb, self.step_s, self._pb, self._count, self._full, self._coriolis, self._kb, self._xtb,
+                self._trigb, self._next, self._orig, self._bad, self._why)  # fmt: skip
         phase = self._steps % self.PROBE_EVERY
         if not self._adaptive or phase > 1:
-            return self._kernel(self._x, tau, self._current, self.step_s, self._packed)
-        kernel = (batch_rk4_step_serial, batch_rk4_step)[phase]
+            self._kernel(*args)
+            return
+        kernel = (_step_blocks_serial, _step_blocks)[phase]
         started = time.perf_counter_ns()
-        x = kernel(self._x, tau, self._current, self.step_s, self._packed)
+        kernel(*args)
         self._probe_ns[phase] = time.perf_counter_ns() - started
         if phase == 1:
-            self._kernel = batch_rk4_step if self._probe_ns[1] < self._probe_ns[0] else batch_rk4_step_serial
-        return x
+            self._kernel = _step_blocks if self._probe_ns[1] < self._probe_ns[0] else _step_blocks_serial
 
     @property
     def parallel(self) -> bool:
         """Whether the parallel kernel steps the vehicles (now, when chosen by timing)."""
-        return self._kernel is batch_rk4_step
+        return self._kernel is _step_blocks
+
+    def _rows(self, first: int) -> np.ndarray:
+        out = np.empty((self.n, 6))
+        _gather(self._xb, first, self._block_of, self._lane_of, out)
+        out.flags.writeable = False
+        return out
 
     @property
     def eta_ned(self) -> np.ndarray:
-        """Poses (N, 6), NED m and rad: a read-only view (copy it to keep it past the next step)."""
-        view = self._x[:, 0:6]
-        view.flags.writeable = False
-        return view
+        """Poses (N, 6), NED m and rad, now: a read-only copy."""
+        return self._rows(0)
 
     @property
     def nu_body(self) -> np.ndarray:
-        """Velocities (N, 6), body m/s and rad/s: a read-only view."""
-        view = self._x[:, 6:12]
-        view.flags.writeable = False
-        return view
+        """Velocities (N, 6), body m/s and rad/s, now: a read-only copy."""
+        return self._rows(6)
 
 
 def _finite_rows(value: np.ndarray, n: int, m: int, name: str) -> np.ndarray:
@@ -325,7 +554,7 @@ def _reference_into(kind, q, t, eta, eta_dot, eta_ddot):
             eta[j] = q[j]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _fly_one(
     i, t, x0, plant_packed, law_packed, current, ref_kind, ref_params, law_kind, gain_a, gain_b,
     controlled, actuated, count, step_s, eta_out, nu_out, eta_d_out, eta_dot_d_out, tau_out, status, fail_step, fail_x,
@@ -387,7 +616,7 @@ def _fly_one(
         x = x_next
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, nogil=True)
 def _fly(
     t, x0, plant_packed, law_packed, current, ref_kind, ref_params, law_kind, gain_a, gain_b,
     controlled, actuated, count, step_s, eta_out, nu_out, eta_d_out, eta_dot_d_out, tau_out, status, fail_step, fail_x,
@@ -400,12 +629,13 @@ def _fly(
         )  # fmt: skip
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _fly_serial(
     t, x0, plant_packed, law_packed, current, ref_kind, ref_params, law_kind, gain_a, gain_b,
     controlled, actuated, count, step_s, eta_out, nu_out, eta_d_out, eta_dot_d_out, tau_out, status, fail_step, fail_x,
 ):  # fmt: skip
-    """:func:`_fly` on the calling thread."""
+    """:func:`_fly` on the calling thread. Like :func:`_fly` it releases the GIL, so that
+    threads of one process can fly batches at once (a local campaign's workers)."""
     for i in range(x0.shape[0]):
         _fly_one(
             i, t, x0, plant_packed, law_packed, current, ref_kind, ref_params, law_kind, gain_a, gain_b,
@@ -477,6 +707,21 @@ def _prepare(index: int, run: Run) -> _Prepared:
         current=np.zeros(3) if current is None else np.asarray(current.velocity_ned(0.0), dtype=np.float64),
         ref_kind=ref_kind,
         ref_params=ref_params(reference),
+    )
+
+
+def flies(scenario: Scenario, law_name: str) -> bool:
+    """Whether :func:`run_batch_truth` flies ``law_name`` on ``scenario`` as it is: truth-fed,
+    ideal actuators, no disturbance, no current or a constant one, a reference and a law it
+    knows (what :func:`_prepare` would refuse, without building the run)."""
+    psd = scenario.estimation.disturbance_psd
+    return (
+        scenario.estimation.mode == "truth"
+        and scenario.actuators.mode == "ideal"
+        and (psd is None or not np.any(np.asarray(psd) != 0.0))
+        and (scenario.current_table is None or scenario.current_table.get("kind", "constant") == "constant")
+        and type(scenario.reference) in _REFERENCES
+        and type(scenario.law(law_name)) in _LAWS
     )
 
 

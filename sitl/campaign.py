@@ -28,6 +28,10 @@ A campaign file (``configs/campaigns/*.toml``)::
     [sensors]
     noise_scale = { uniform = [0.5, 2.0] }   # every sensor's noise (estimation "ekf")
 
+    [filter]                           # the navigation filter's settings (estimation "ekf")
+    accel_psd_scale = 25.0             # its process noise (white acceleration, per axis)
+                                       # scaled: a filter told how far its model may be off
+
     [gains]
     natural_frequency_rad_s = { grid = [0.5, 1.0, 2.0] }   # all controlled axes
     damping_ratio = 1.0
@@ -42,8 +46,9 @@ A campaign file (``configs/campaigns/*.toml``)::
     [conditions.t200-ekf]              # optional: named conditions, each flown on every sample
     description = "T200 limits, estimator in the loop"
     actuators = "thrusters"            # a condition's key replaces the campaign's (a table whole):
-    estimation = "ekf"                 # scenario, description, estimation, actuators, fidelity,
-                                       # duration_s, model_error, current, sensors, gains
+    estimation = "ekf"                 # scenario, description, samples, estimation, actuators,
+                                       # fidelity, duration_s, model_error, current, sensors,
+                                       # filter, gains
 
 A distribution is a number (fixed), ``{ uniform = [low, high] }``, ``{ normal = [mean,
 sigma] }`` or ``{ grid = [values...] }``; grids form a Cartesian product, and each grid
@@ -93,7 +98,8 @@ ANGLE_AXES = ("phi", "theta", "psi")
 DEFAULT_DIVERGENCE_BOUND = {"position": 20.0, "angle": 90.0}
 
 #: what a condition may set (replacing the campaign's key of the same name, a table whole)
-CONDITION_KEYS = ("description", "scenario", "estimation", "actuators", "fidelity", "duration_s", "model_error", "current", "sensors", "gains")
+CONDITION_KEYS = ("description", "scenario", "samples", "estimation", "actuators", "fidelity", "duration_s", "model_error", "current", "sensors",
+                  "filter", "gains")
 
 
 class CampaignError(AuvbridgeError, RuntimeError):
@@ -185,8 +191,11 @@ class CampaignSpec:
     #: per controlled axis of ``base`` (m, deg); None: :data:`DEFAULT_DIVERGENCE_BOUND`
     divergence_bound: tuple[float, ...] | None = None
     description: str = ""
-    #: named conditions, each a campaign of its own (the same laws, samples, seed and report)
+    #: named conditions, each a campaign of its own (the same laws, seed and report; the same
+    #: samples unless the condition sets its own: sample i is the same draw in every condition)
     conditions: tuple[tuple[str, "CampaignSpec"], ...] = ()
+    #: the factor on the navigation filter's process noise (``[filter] accel_psd_scale``)
+    filter_psd_scale: Distribution | None = None
 
     def condition(self, name: str) -> "CampaignSpec":
         """The condition ``name`` (``""``: this campaign itself when it has no conditions)."""
@@ -208,7 +217,8 @@ class CampaignSpec:
     def _axes(self) -> dict[str, Distribution | None]:
         out: dict[str, Distribution | None] = {f"model_error.{k}": v for k, v in self.model_error.items()}
         out |= {"current.speed_m_s": self.current_speed, "current.direction_deg": self.current_direction_deg,
-                "sensors.noise_scale": self.noise_scale, "gains.natural_frequency_rad_s": self.natural_frequency,
+                "sensors.noise_scale": self.noise_scale, "filter.accel_psd_scale": self.filter_psd_scale,
+                "gains.natural_frequency_rad_s": self.natural_frequency,
                 "gains.damping_ratio": self.damping_ratio}
         return out
 
@@ -294,6 +304,11 @@ def campaign_from_config(raw: Mapping[str, Any], *, source: str, path: str = "")
     sen = top.table("sensors", required=False)
     noise = distribution(sen, "noise_scale", min=0.0, max=100.0)
     sen.reject_unknown()
+    flt = top.table("filter", required=False)
+    filter_psd_scale = distribution(flt, "accel_psd_scale", min=1e-6, max=1e6)
+    flt.reject_unknown()
+    if filter_psd_scale is not None and ((estimation or base.estimation.mode) != "ekf" or base.estimation.filter is None):
+        raise top.error("filter", f"scenario {base.name!r} flies no navigation filter here (set estimation = \"ekf\")")
     gains = top.table("gains", required=False)
     wn = distribution(gains, "natural_frequency_rad_s", min=1e-3, max=100.0)
     zeta = distribution(gains, "damping_ratio", min=0.05, max=10.0)
@@ -313,7 +328,7 @@ def campaign_from_config(raw: Mapping[str, Any], *, source: str, path: str = "")
     return CampaignSpec(name, source, scenario_name, laws, samples, seed, estimation, duration, model_error, current_speed,
                         current_direction, noise, wn, zeta, bound, base, actuators=actuators, fidelity=fidelity,
                         current_kind=current_kind, current_options=current_options, divergence_bound=divergence,
-                        description=description, conditions=conditions)
+                        description=description, conditions=conditions, filter_psd_scale=filter_psd_scale)
 
 
 def _conditions(top: Table, raw: Mapping[str, Any], source: str) -> tuple[tuple[str, CampaignSpec], ...]:
@@ -468,6 +483,12 @@ def draw(spec: CampaignSpec, run: RunSpec) -> tuple[Scenario, Draw]:
             flat["natural_frequency_rad_s"] = wn
         if zeta is not None:
             flat["damping_ratio"] = zeta
+    # drawn last, so that a condition that adds it meets the same draws as one without
+    psd_scale = value_of(spec.filter_psd_scale, "filter.accel_psd_scale")
+    if psd_scale is not None:
+        flt = scenario.estimation.filter
+        scenario = replace(scenario, estimation=replace(scenario.estimation, filter=replace(flt, accel_psd=flt.accel_psd * psd_scale)))
+        flat["filter_accel_psd_scale"] = psd_scale
     return scenario, Draw(flat, magnitude)
 
 
@@ -493,6 +514,7 @@ def execute_run(spec: CampaignSpec, run: RunSpec, hook: Callable[[CampaignSpec, 
         for m in axis_metrics(result, scenario.metrics, scenario.control.axes):
             for name in METRICS:
                 row[f"{m.axis}_{name}"] = float(getattr(m, name))
+        row |= navigation_columns(result, scenario.metrics.transient_s)
         row["status"] = "ok"
         row["error"] = ""
     except Exception as exc:  # noqa: BLE001 - a failed run is a result: recorded, never fatal
@@ -501,6 +523,39 @@ def execute_run(spec: CampaignSpec, run: RunSpec, hook: Callable[[CampaignSpec, 
         row["traceback"] = traceback.format_exc(limit=3).replace("\n", " | ")[-500:]
     row["wall_s"] = time.perf_counter() - started
     return row
+
+
+#: what a run on the navigation filter adds to its row (:func:`navigation_columns`)
+NAVIGATION_COLUMNS = ("nav_max_error_m", "nav_max_depth_error_m", "nav_gated_share", "nav_pressure_gated_share")
+
+
+def navigation_columns(result, transient_s: float) -> dict[str, float]:
+    """For a run flown on the navigation filter's estimate: the largest horizontal and depth
+    error of the estimate the law flew on after ``transient_s`` (m), and the share of the
+    samples that reached the filter's gate and were rejected there (all sensors, and the
+    pressure sensor alone; NaN when none reached it). A law can only hold the vehicle where
+    its estimate says it is: a run whose estimate is lost diverges whatever the law. {} for
+    a truth-fed run."""
+    rec = result.estimation
+    if rec is None:
+        return {}
+    after = result.t >= transient_s
+    if not after.any():
+        after = np.ones_like(result.t, dtype=bool)
+    error = rec.eta_ned[after, 0:3] - result.eta_ned[after, 0:3]
+    counts = {name: (int(c.get("fused", 0)), int(c.get("gated", 0))) for name, c in rec.counters.items()}
+
+    def share(pairs) -> float:
+        fused = sum(f for f, _ in pairs)
+        gated = sum(g for _, g in pairs)
+        return gated / (fused + gated) if fused + gated else math.nan
+
+    return {
+        "nav_max_error_m": float(np.max(np.hypot(error[:, 0], error[:, 1]))),
+        "nav_max_depth_error_m": float(np.max(np.abs(error[:, 2]))),
+        "nav_gated_share": share(counts.values()),
+        "nav_pressure_gated_share": share([counts[k] for k in counts if k == "pressure"]),
+    }
 
 
 def _row(spec: CampaignSpec, run: RunSpec) -> dict[str, Any]:
@@ -637,6 +692,8 @@ def columns_for(spec: CampaignSpec) -> list[str]:
     factors = dict.fromkeys(k for run in firsts for k in draw(spec, run)[1].factors)
     cols = ["run_id", "law", "grid", "sample", "seed", *(["condition"] if spec.conditions else []), *(f"x_{k}" for k in factors), "model_error"]
     cols += [f"{axis}_{m}" for axis in spec.axes() for m in METRICS]
+    if any(draw(spec, run)[0].estimation.mode == "ekf" for run in firsts):
+        cols += list(NAVIGATION_COLUMNS)
     return cols + ["status", "error", "wall_s", "traceback"]
 
 
@@ -667,7 +724,12 @@ def run_campaign(
     """Every run of ``spec`` on Dask (a local cluster sized to this machine, or the cluster at
     ``scheduler``), each finished row appended to ``results_path`` at once. ``resume`` skips
     the runs already there (failed ones too: they are results); without it an existing file
-    is an error. ``limit`` stops after that many runs (for tests of interruption)."""
+    is an error. ``limit`` stops after that many runs (for tests of interruption).
+
+    The local cluster is one worker process per core, or, when every run flies in the batch
+    kernel (:func:`batch_only`), one process with a thread per core: that kernel releases the
+    GIL, and worker processes would each have to start, import and load the compiled code
+    before the first run, which takes as long as a few hundred such runs."""
     from dask.distributed import Client, LocalCluster, as_completed
 
     results_path = Path(results_path)
@@ -689,7 +751,9 @@ def run_campaign(
         if scheduler:
             client = Client(scheduler)
         else:
-            cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=40)
+            threads = hook is None and batch_only(spec, runs)
+            cluster = LocalCluster(n_workers=1 if threads else n_workers, threads_per_worker=n_workers if threads else 1, processes=not threads,
+                                   dashboard_address=None, silence_logs=40)
             client = Client(cluster)
         with client:
             futures = [client.submit(execute_chunk, spec, c, hook, pure=False) for c in chunks]
@@ -704,6 +768,20 @@ def run_campaign(
         if cluster is not None:
             cluster.close()
     return CampaignResult(read_results(results_path), finished, len(done), time.perf_counter() - started)
+
+
+def batch_only(spec: CampaignSpec, runs: Iterable[RunSpec]) -> bool:
+    """Whether every one of ``runs`` flies in the batch kernel (:func:`sitl.batch.flies`):
+    what decides that is the condition and the law, so one run of each pair is looked at."""
+    from sitl.batch import flies
+
+    firsts: dict[tuple[str, str], RunSpec] = {}
+    for run in runs:
+        firsts.setdefault((run.condition, run.law), run)
+    try:
+        return bool(firsts) and all(flies(draw(spec, run)[0], run.law) for run in firsts.values())
+    except AuvbridgeError:  # a run that cannot be drawn or built: the one-by-one path records why
+        return False
 
 
 def run_alone(spec: CampaignSpec, run_id: str) -> dict[str, Any]:
@@ -827,7 +905,8 @@ def write_report(spec: CampaignSpec, rows: list[dict[str, Any]], out_dir: str | 
 # the honest comparison: summary.json, the claim per condition, stability boundaries
 
 #: how the report names a law in a sentence
-LAW_NAMES = {"computed-torque": "computed torque", "pd": "PD", "pid": "PID"}
+LAW_NAMES = {"computed-torque": "computed torque", "pd": "PD", "pid": "PID", "computed-torque-integral": "computed torque with integral action",
+             "sliding-mode": "integral sliding mode", "adaptive": "the adaptive law"}
 
 #: the grid axis a stability sweep varies the gains along
 GAIN_AXIS = "gains.natural_frequency_rad_s"
@@ -876,6 +955,8 @@ def describe(spec: CampaignSpec) -> str:
     parts.append("the estimator in the loop" if estimation == "ekf" else "truth-fed")
     if estimation == "ekf" and spec.noise_scale is not None:
         parts.append(f"sensor noise ×{_distribution_text(spec.noise_scale)}")
+    if estimation == "ekf" and spec.filter_psd_scale is not None:
+        parts.append(f"the filter's process noise ×{_distribution_text(spec.filter_psd_scale)}")
     actuators = spec.actuators or scenario.actuators.mode
     parts.append("T200 thruster limits" if actuators == "thrusters" else "ideal actuators")
     if spec.natural_frequency is not None:
@@ -1063,6 +1144,11 @@ def comparison_lines(spec: CampaignSpec, doc: Mapping[str, Any], files: dict[str
                 lead = head if i == 0 else "| | |"
                 lines.append(f"{lead} | {axis} | {_num(e['median_rms'][axis])} | {_num(e['p5_rms'][axis])}–{_num(e['p95_rms'][axis])} | "
                              f"{_pct(e['within_bound'].get(axis))} |")
+        lost = {law: e for law, e in c["laws"].items() if "estimate_lost" in e}
+        if lost:
+            lines += ["", "Estimate lost (the navigation estimate further from the truth than a divergence bound after the transient): "
+                      + "; ".join(f"{law} {e['estimate_lost']} of {e['runs']} runs, {e['diverged_estimate_lost']} of its {e['diverged']} diverged"
+                                  for law, e in lost.items()) + "."]
         if c["pairs"]:
             laws = list(c["laws"])
             lines += ["", "Paired wins: the row's law beats the column's in x, y and z in *wins* of *pairs* (95 % CI).", "",

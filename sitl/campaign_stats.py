@@ -19,6 +19,14 @@ from ``results.csv`` alone and checked against it.
 A run that failed for any other reason (a bug, a deliberate failure in a test) is *failed*:
 it is neither a success nor a divergence and is left out of every share here (counted apart).
 
+**Estimate lost.** A run flown on the navigation filter (its row has ``nav_max_error_m``,
+:func:`sitl.campaign.navigation_columns`) lost its estimate when, after the transient, the
+estimate the law flew on was further from the truth than a divergence bound: horizontally
+more than the smaller of the x and y bounds, or in depth more than the z bound. A law holds
+the vehicle where its estimate says it is, so such a run says more about the filter than the
+law; the summary counts them apart (``estimate_lost``, and ``diverged_estimate_lost`` of
+those that diverged).
+
 **Wins.** In a pair of runs of the same sample (same seed, grid point, model error, current
 and sensor noise; laws A and B), A beats B when A's RMS error is the lower in every position
 axis (x, y and z). A run without an RMS (it diverged and stopped) counts as an infinite RMS:
@@ -102,6 +110,15 @@ def outcome(row: Mapping[str, Any], axes: Sequence[str], divergence_bound: Mappi
     return OK
 
 
+def estimate_lost(row: Mapping[str, Any], divergence_bound: Mapping[str, float]) -> bool | None:
+    """Whether a run's navigation estimate was lost (see the module docstring); None for a
+    run without the filter's columns (truth-fed) or without the position bounds."""
+    horizontal, depth = _value(row, "nav_max_error_m"), _value(row, "nav_max_depth_error_m")
+    if not (math.isfinite(horizontal) or math.isfinite(depth)) or not all(a in divergence_bound for a in POSITION_AXES):
+        return None
+    return horizontal > min(divergence_bound["x"], divergence_bound["y"]) or depth > divergence_bound["z"]
+
+
 def beats(a: Mapping[str, Any], b: Mapping[str, Any], axes: Sequence[str] = POSITION_AXES) -> bool:
     """Whether run ``a`` has the lower RMS error than run ``b`` in every one of ``axes``
     (a missing or non-finite RMS is infinite)."""
@@ -133,7 +150,8 @@ def law_summary(
     (a count), ``diverged_share`` with its Wilson interval, ``failed``; per axis the share
     ``within_bound`` (of ``runs``: the run did not diverge and its largest error after the
     transient is within ``rms_bound[axis]``; omitted without a bound), and ``median_rms``,
-    ``p5_rms``, ``p95_rms`` over the runs that flew to the end (None if none did)."""
+    ``p5_rms``, ``p95_rms`` over the runs that flew to the end (None if none did). Runs on
+    the navigation filter add ``estimate_lost`` and ``diverged_estimate_lost`` (counts)."""
     rows = list(rows)
     outcomes = [outcome(r, axes, divergence_bound) for r in rows]
     flown = [r for r, o in zip(rows, outcomes) if o != FAILED]
@@ -152,6 +170,10 @@ def law_summary(
         "p5_rms": {},
         "p95_rms": {},
     }
+    lost = [estimate_lost(r, divergence_bound) for r in flown]
+    if any(v is not None for v in lost):
+        out["estimate_lost"] = sum(v is True for v in lost)
+        out["diverged_estimate_lost"] = sum(v is True and o == DIVERGED for v, o in zip(lost, (o for o in outcomes if o != FAILED)))
     for axis in axes:
         values = np.array([v for r in finished if math.isfinite(v := _value(r, f"{axis}_rms"))])
         for key, q in (("median_rms", 50.0), ("p5_rms", 5.0), ("p95_rms", 95.0)):

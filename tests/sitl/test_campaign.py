@@ -276,13 +276,52 @@ def test_every_law_flies_the_same_sample_and_the_conditions_change_only_what_the
     assert row["status"] == "ok" and row["condition"] == "t200-ekf" and np.isfinite(row["x_rms"]), row["error"]
 
 
+def test_a_condition_sets_its_own_samples_and_the_filters_process_noise_and_meets_the_same_draws(tmp_path):
+    from sitl.campaign import draw
+
+    raw = {
+        "name": "filter", "scenario": "seed-path1", "laws": ["computed-torque", "pd"], "samples": 3, "seed": 5, "duration_s": 2.0,
+        "estimation": "ekf", "model_error": {"buoyancy": {"uniform": [0.8, 1.2]}}, "sensors": {"noise_scale": {"uniform": [0.5, 2.0]}},
+        "conditions": {"as-configured": {}, "tuned": {"samples": 2, "filter": {"accel_psd_scale": 25.0}}},
+    }
+    spec = campaign_from_config(raw, source=str(tmp_path / "filter.toml"))
+    runs = spec.runs()
+    assert sum(r.condition == "as-configured" for r in runs) == 6 and sum(r.condition == "tuned" for r in runs) == 4
+    plain, tuned = (draw(spec, next(r for r in runs if r.condition == c and r.sample == 1 and r.law == "pd")) for c in ("as-configured", "tuned"))
+    np.testing.assert_array_equal(tuned[0].estimation.filter.accel_psd, 25.0 * plain[0].estimation.filter.accel_psd)
+    assert tuned[1].factors.pop("filter_accel_psd_scale") == 25.0 and tuned[1].factors == plain[1].factors  # the same draw
+    assert tuned[0].plant_vehicle.buoyancy_n == plain[0].plant_vehicle.buoyancy_n and tuned[0].estimation.seed == plain[0].estimation.seed
+    with pytest.raises(ConfigError, match="filter"):
+        campaign_from_config({"name": "x", "scenario": "seed-path1", "estimation": "truth", "filter": {"accel_psd_scale": 2.0}}, source="t")
+    with pytest.raises(ConfigError, match="filter.accel_psd_scale"):
+        campaign_from_config({"name": "x", "scenario": "seed-path1", "filter": {"accel_psd_scale": -1.0}}, source="t")
+
+
+def test_navigation_columns_measure_the_estimate_against_the_truth_after_the_transient():
+    from types import SimpleNamespace
+
+    from sitl.campaign import navigation_columns
+
+    t = np.arange(0.0, 10.0, 0.5)
+    truth = np.zeros((t.size, 6))
+    estimate = truth.copy()
+    estimate[t < 4.0, 0:3] = [30.0, 0.0, 9.0]  # the start-up error is before the transient's end: not counted
+    estimate[t >= 4.0, 0:3] = [3.0, -4.0, 0.25]
+    estimate[-1, 2] = -0.5
+    counters = {"pressure": {"fused": 3, "gated": 1}, "usbl": {"fused": 6, "gated": 0}}
+    result = SimpleNamespace(t=t, eta_ned=truth, estimation=SimpleNamespace(eta_ned=estimate, counters=counters))
+    assert navigation_columns(result, 4.0) == pytest.approx(
+        {"nav_max_error_m": 5.0, "nav_max_depth_error_m": 0.5, "nav_gated_share": 0.1, "nav_pressure_gated_share": 0.25})
+    assert navigation_columns(SimpleNamespace(t=t, eta_ned=truth, estimation=None), 4.0) == {}
+
+
 def test_a_campaign_flies_any_registered_law_and_refuses_unknown_ones():
     spec = campaign_from_config({"name": "one", "scenario": "seed-path1", "laws": ["pd"], "samples": 1}, source="t")
     assert spec.laws == ("pd",)
     with pytest.raises(ConfigError, match="laws"):
         campaign_from_config({"name": "x", "scenario": "seed-path1", "laws": ["no-such-law"]}, source="t")
     with pytest.raises(ConfigError, match="conditions.bad.*may set only"):
-        campaign_from_config({"name": "x", "scenario": "seed-path1", "conditions": {"bad": {"samples": 3}}}, source="t")
+        campaign_from_config({"name": "x", "scenario": "seed-path1", "conditions": {"bad": {"laws": ["pd"]}}}, source="t")
     with pytest.raises(ConfigError, match="conditions.warm.current"):
         campaign_from_config({"name": "x", "scenario": "seed-path1", "conditions": {"warm": {"current": {"speed_m_s": 0.1}}}}, source="t")
 
@@ -293,6 +332,8 @@ def test_shipped_campaign_files_load():
 
     folder = Path(resolve("campaigns", "seed-path1-model-error")).parent
     for path in sorted(folder.glob("*.toml")):
+        if path.name.startswith("swarm-"):
+            continue  # a swarm's campaign, in sitl.swarm_campaign's format
         spec = load_campaign(path)
         assert spec.runs() and all(law in LAWS for law in spec.laws), path.name
 

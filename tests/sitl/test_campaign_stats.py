@@ -11,7 +11,19 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.stats import binomtest
 
-from sitl.campaign_stats import DIVERGED, FAILED, OK, beats, boundary, diverged_share_grid, law_summary, outcome, pair_summary, wilson_interval
+from sitl.campaign_stats import (
+    DIVERGED,
+    FAILED,
+    OK,
+    beats,
+    boundary,
+    diverged_share_grid,
+    estimate_lost,
+    law_summary,
+    outcome,
+    pair_summary,
+    wilson_interval,
+)
 
 AXES = ("x", "y", "z", "psi")
 DIVERGENCE = {"x": 20.0, "y": 20.0, "z": 20.0, "psi": 90.0}
@@ -112,6 +124,25 @@ def test_law_and_pair_summaries_count_as_defined():
     assert pairs["ct>pd"]["runs"] == 41 and pairs["ct>pd"]["wins"] == wins  # sample 41 is not a pair: ct failed
     assert pairs["pd>ct"]["wins"] == sum(beats(by[("pd", s)], by[("ct", s)]) for s in range(41))
     assert (pairs["ct>pd"]["ci_low"], pairs["ct>pd"]["ci_high"]) == wilson_interval(wins, 41)
+
+
+def test_a_run_whose_estimate_was_further_off_than_a_divergence_bound_lost_it():
+    bounds = {"x": 10.0, "y": 8.0, "z": 5.0, "psi": 90.0}
+
+    def nav(horizontal, depth, **kw):
+        return _row(**kw) | {"nav_max_error_m": horizontal, "nav_max_depth_error_m": depth}
+
+    assert estimate_lost(_row(), bounds) is None  # truth-fed: no estimate
+    assert estimate_lost(nav(7.9, 4.9), bounds) is False
+    assert estimate_lost(nav(8.1, 0.0), bounds) is True  # the smaller horizontal bound (y) counts
+    assert estimate_lost(nav(0.0, 5.1), bounds) is True
+    assert estimate_lost(nav(20.0, 0.0), {"psi": 90.0}) is None  # no position bounds, no verdict
+    rows = [nav(30.0, 1.0, worst=(25.0, 1, 1, 1)), nav(0.2, 0.1, worst=(25.0, 1, 1, 1)), nav(9.0, 0.1), nav(0.1, 0.1),
+            nav(40.0, 9.0, status="failed", error="RuntimeError: a bug")]
+    summary = law_summary(rows, AXES, bounds)
+    # the failed run is left out; of the two diverged, one had lost its estimate; one more lost it and held
+    assert (summary["runs"], summary["diverged"], summary["estimate_lost"], summary["diverged_estimate_lost"]) == (4, 2, 2, 1)
+    assert "estimate_lost" not in law_summary([_row(), _row()], AXES, bounds)
 
 
 def test_boundary_interpolates_where_half_diverge_below_the_nominal_model():
