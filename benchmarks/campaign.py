@@ -1,6 +1,8 @@
 """Campaign throughput: runs per second of a campaign of truth-fed seed-path-1 runs (100 s
 each, both laws, model error) on a local Dask cluster over the host's cores (goal >= 50),
-start-up included and in the steady state; the batch plant's figures are in benchmarks.batch."""
+start-up included and in the steady state. Every run flies in the batch kernel, so the cluster
+is one process with a thread per core (:func:`sitl.campaign.run_campaign`). The batch plant's
+figures are in benchmarks.batch."""
 
 from __future__ import annotations
 
