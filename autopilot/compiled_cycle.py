@@ -49,11 +49,13 @@ LAW_COMPUTED_TORQUE, LAW_PD = 1, 2
 #: allocator kinds the kernel knows (``Allocator.compiled_form``)
 ALLOCATE_PSEUDO_INVERSE, ALLOCATE_PRIORITY = 1, 2
 
-#: outcome of a due sample: fused, gated, or not fit to fuse (a GPS fix below the surface)
-FUSED, GATED, INVALID = 0, 1, 2
+#: outcome of a due sample: fused, gated, or not fit to fuse (a GPS fix below the surface),
+#: or gated past its gate timeout and the states it measures reset to it
+FUSED, GATED, INVALID, RESET = 0, 1, 2, 3
 
-# entries of the filter's settings (``filter_settings``)
-F_STEP, F_PSD, F_GPS_DEPTH, F_SIGMA2, F_SIGMA = 0, 1, 7, 8, 9
+# entries of the filter's settings (``filter_settings``); F_GATE_RUN: the gated samples in a
+# row a gate timeout needs
+F_STEP, F_PSD, F_GPS_DEPTH, F_SIGMA2, F_SIGMA, F_GATE_RUN = 0, 1, 7, 8, 9, 10
 # the filter's clock (read and written): horizon time, output time (NaN: none), inputs
 # [lo, hi), queue rows [head, tail), samples fused
 C_HORIZON, C_OUT_T, C_IN_LO, C_IN_HI, C_Q_HEAD, C_Q_TAIL, C_FUSED = 0, 1, 2, 3, 4, 5, 6
@@ -138,11 +140,27 @@ def _fuse(x, P, sensor, z):
 
 
 @njit(cache=True)
-def advance_filter(x, P, in_t, in_tau, clock, out_x, p, settings, sensors, sensor_info, timeouts, last_seen, q, t_now, horizon, fused):
+def _gate_outcome(xs, Ps, accepted, gate, slot, t_s, min_run, sensor, z):
+    """A sample's outcome after the gate, with the gate-timeout watch
+    (``filter_kernels.gate_timed_out``) and, when it times out, the reset to the sample:
+    (x, P, outcome)."""
+    if accepted:
+        filter_kernels.gate_timed_out(gate, slot, t_s, True, min_run)
+        return xs, Ps, FUSED
+    if filter_kernels.gate_timed_out(gate, slot, t_s, False, min_run):
+        xs, Ps = filter_kernels.reset_packed(xs, Ps, sensor, z)
+        return xs, Ps, RESET
+    return xs, Ps, GATED
+
+
+@njit(cache=True)
+def advance_filter(x, P, in_t, in_tau, clock, out_x, p, settings, sensors, sensor_info, timeouts, last_seen, q, t_now, horizon, fused, gate):
     """The filter's ``advance(t_now)``: fuse the queued samples (rows of ``q`` from
     ``clock[C_Q_HEAD]`` to ``clock[C_Q_TAIL]``) up to ``horizon`` in queue order, each one's
-    [slot, NIS, outcome] written into a row of ``fused``; predict to the horizon, drop the
-    inputs before it, predict the output to ``t_now``; the staleness watch.
+    [slot, NIS, outcome] written into a row of ``fused``, with the gate-timeout watch ``gate``
+    (``filter_kernels.G_*`` columns per slot, written in place) and its resets; predict to
+    the horizon, drop the inputs before it, predict the output to ``t_now``; the staleness
+    watch.
 
     ``x`` (12) and ``P`` (12 × 12) are written in place, and so is ``clock``; ``out_x`` (12)
     takes the output prediction. Returns (health, capability bits, stale bits).
@@ -155,6 +173,7 @@ def advance_filter(x, P, in_t, in_tau, clock, out_x, p, settings, sensors, senso
     tail = int(clock[C_Q_TAIL])
     step = settings[F_STEP]
     psd = settings[F_PSD : F_PSD + 6]
+    min_run = settings[F_GATE_RUN]
     xs = x.copy()
     Ps = P.copy()
     k = 0
@@ -173,7 +192,8 @@ def advance_filter(x, P, in_t, in_tau, clock, out_x, p, settings, sensors, senso
                 xs, Ps, nis, accepted = filter_kernels.predict_and_update_packed(xs, Ps, t_h, t_s, in_tau[i], settings, p, sensor, z[:m].copy())
                 t_h = t_s
                 fused[k, 1] = nis
-                fused[k, 2] = FUSED if accepted else GATED
+                xs, Ps, outcome = _gate_outcome(xs, Ps, accepted, gate, slot, t_s, min_run, sensor, z)
+                fused[k, 2] = outcome
                 k += 1
                 continue
         xs, Ps, t_h = _predict_to(xs, Ps, t_h, t_s, in_t, in_tau, lo, hi, step, psd, p)
@@ -184,7 +204,8 @@ def advance_filter(x, P, in_t, in_tau, clock, out_x, p, settings, sensors, senso
             continue
         xs, Ps, nis, accepted = _fuse(xs, Ps, sensor, z)
         fused[k, 1] = nis
-        fused[k, 2] = FUSED if accepted else GATED
+        xs, Ps, outcome = _gate_outcome(xs, Ps, accepted, gate, slot, t_s, min_run, sensor, z)
+        fused[k, 2] = outcome
         k += 1
     if head == tail:
         head = tail = 0
@@ -278,7 +299,7 @@ def allocate(kind, tau, P_alloc, dofs, B, f_min, f_max, B_rows, level_of_row, we
 
 @njit(cache=True)
 def cycle_kernel(
-    x, P, in_t, in_tau, clock, out_x, p, settings, sensors, sensor_info, timeouts, last_seen, q, t_now, horizon, fused,
+    x, P, in_t, in_tau, clock, out_x, p, settings, sensors, sensor_info, timeouts, last_seen, q, t_now, horizon, fused, gate,
     eta_d, eta_dot_d, eta_ddot_d, law_kind, law_gains, law_indices, law_p,
     alloc_kind, alloc_P, dofs, B, f_min, f_max, B_rows, level_of_row, weights, max_iter,
     codec_memory, dt, per_thruster, tables, lengths, armed, result,
@@ -287,7 +308,7 @@ def cycle_kernel(
     the codec. ``result`` takes [output prediction (12), wrench asked (6), forces (n),
     pulses (n), saturated (n, 0 or 1)]; returns the status word (health, capabilities,
     refused)."""
-    health, caps, stale_bits = advance_filter(x, P, in_t, in_tau, clock, out_x, p, settings, sensors, sensor_info, timeouts, last_seen, q, t_now, horizon, fused)
+    health, caps, stale_bits = advance_filter(x, P, in_t, in_tau, clock, out_x, p, settings, sensors, sensor_info, timeouts, last_seen, q, t_now, horizon, fused, gate)
     status = health | (caps << STATUS_CAPS_SHIFT) | (stale_bits << STATUS_STALE_SHIFT)
     n = f_min.shape[0]
     result[0:12] = out_x
@@ -340,7 +361,7 @@ class CompiledCycle:
         # health compares the variance with sigma**2 as Python squares it, the capabilities
         # the standard deviation with sigma: both as the readable path does
         sigma = config.position_sigma_degraded_m
-        self.settings = np.concatenate((nav._settings, [config.gps_max_depth_m, sigma**2, sigma]))
+        self.settings = np.concatenate((nav._settings, [config.gps_max_depth_m, sigma**2, sigma, float(nav._gate_min_run)]))
         self.timeouts = np.array([s.timeout_s for s in specs], dtype=np.float64)
         self.fused = np.zeros((16, 3))
         self.clock = np.zeros(7)
@@ -380,7 +401,7 @@ class CompiledCycle:
         fused = self.fused
         status = cycle_kernel(
             ekf.x, ekf.P, nav._in_t, nav._in_tau, clock, nav._out_x, nav._packed, self.settings, self.sensors, self.sensor_info,
-            self.timeouts, nav._last_seen, nav._q, t_now, horizon, fused,
+            self.timeouts, nav._last_seen, nav._q, t_now, horizon, fused, nav._gate,
             reference.eta, reference.eta_dot, reference.eta_ddot, law_kind, law_gains, law_indices, law_p,
             a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7], a[8], a[9],
             codec_memory, step_s, per_thruster, tables, lengths, armed, self.result,
@@ -400,6 +421,8 @@ class CompiledCycle:
             c.nis.append(float(fused[k, 1]))
             if outcome == FUSED:
                 c.fused += 1
+            elif outcome == RESET:
+                c.reset += 1
             else:
                 c.gated += 1
         stale_bits = status >> STATUS_STALE_SHIFT

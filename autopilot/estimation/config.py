@@ -12,10 +12,23 @@ run gives the filter what it expects. They are of the order the makers publish:
 - USBL: Water Linked Underwater GPS class, ~1 % of slant range; σ 0.5 m horizontal,
   0.3 m vertical at 1 Hz;
 - GPS: a consumer receiver at the surface, σ 2.5 m at 1 Hz.
+
+Gate timeout. A sensor whose every sample has been gated for longer than its
+``gate_timeout_s`` (measured in sample time since its last fused sample, and over at least
+``gate_timeout_samples`` gated samples in a row, so that one outlier never does it) has the
+states it measures reset to its measurement (see :mod:`autopilot.estimation.filter`). The
+default, 5 s, is ArduPilot EKF3's shortest retry time: ``hgtRetryTimeMode12_ms`` = 5000, the
+height timeout without a vertical-velocity aid, against 10 s with one and 7 s / 10 s for
+horizontal position without / with velocity aiding (``posRetryTimeNoVel_ms``,
+``posRetryTimeUseVel_ms``; ``libraries/AP_NavEKF3/AP_NavEKF3.h``). The shortest, because this
+filter predicts with a vehicle model, which drifts faster from the truth when it is wrong than
+an inertial prediction does; 5 s is still 100 pressure samples or 5 USBL fixes. ``0`` turns
+the reset off for a sensor (the gate then rejects it for as long as it disagrees).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import Any, Mapping
@@ -42,6 +55,13 @@ KINDS: dict[str, tuple[tuple[int, ...], tuple[bool, ...]]] = {
 GPS_MAX_DEPTH_M = 0.3
 #: Water density (kg/m³): sea water (DESIGN.md §4); fresh water is about 997.
 SEA_WATER_DENSITY_KG_M3 = 1025.0
+#: Gated for longer than this (s of sample time since the sensor's last fused sample), a
+#: sensor's states are reset to its measurement (module docstring: EKF3's figure); 0: never.
+DEFAULT_GATE_TIMEOUT_S = 5.0
+#: ... and only after at least this many of its samples in a row were gated.
+DEFAULT_GATE_TIMEOUT_SAMPLES = 3
+#: The longest gate timeout a config may set (s): an hour of rejected samples is a sensor off.
+MAX_GATE_TIMEOUT_S = 3600.0
 
 
 @dataclass(frozen=True)
@@ -68,7 +88,9 @@ DEFAULTS: dict[str, SensorDefaults] = {
 class SensorSpec:
     """One sensor as the filter sees it: its kind, noise, staleness timeout, and its latency
     (``delay_s``: how long before it arrives a sample was measured, where the message that
-    carries it has no measurement time of its own, as HIL_SENSOR's fields share one)."""
+    carries it has no measurement time of its own, as HIL_SENSOR's fields share one), and
+    how long its samples may all be gated before the filter resets its states to them
+    (``gate_timeout_s``, s; 0: never)."""
 
     name: str
     kind: str
@@ -76,6 +98,7 @@ class SensorSpec:
     timeout_s: float
     required: bool
     delay_s: float = 0.0
+    gate_timeout_s: float = DEFAULT_GATE_TIMEOUT_S  # 0: never reset to the measurement
 
     @property
     def indices(self) -> tuple[int, ...]:
@@ -89,7 +112,8 @@ class SensorSpec:
 @dataclass(frozen=True)
 class EstimatorConfig:
     """The filter's settings (SI). ``accel_psd`` is the process noise: white acceleration on
-    nu with these power spectral densities ((m/s²)²/Hz, (rad/s²)²/Hz)."""
+    nu with these power spectral densities ((m/s²)²/Hz, (rad/s²)²/Hz). ``gate_timeout_samples``:
+    how many gated samples in a row a sensor's gate timeout needs besides its time."""
 
     sensors: tuple[SensorSpec, ...]
     accel_psd: np.ndarray
@@ -102,6 +126,7 @@ class EstimatorConfig:
     gps_max_depth_m: float = GPS_MAX_DEPTH_M
     position_sigma_degraded_m: float = 5.0
     backend: str = "compiled"
+    gate_timeout_samples: int = DEFAULT_GATE_TIMEOUT_SAMPLES
     by_name: dict[str, SensorSpec] = field(default_factory=dict, compare=False)
 
     def __post_init__(self) -> None:
@@ -122,10 +147,14 @@ def estimator_config_from_table(raw: Mapping[str, Any] | Table | None, *, source
     """Validate the ``[estimation]`` table of a scenario or deployment config.
 
     ``[estimation.sensors.NAME]`` tables (``kind``, ``sigma`` in SI or ``sigma_deg`` for
-    the AHRS and gyro, ``timeout_s``, ``required``, ``delay_s``) replace the default set (pressure, AHRS,
-    gyro, DVL, USBL) when given.
+    the AHRS and gyro, ``timeout_s``, ``required``, ``delay_s``, ``gate_timeout_s``) replace
+    the default set (pressure, AHRS, gyro, DVL, USBL) when given. ``[estimation]
+    gate_timeout_s`` (s, 0 to 3600; 0: never reset) is every sensor's gate timeout unless its
+    own table sets one; ``gate_timeout_samples`` (1 to 1000) the gated samples in a row it
+    also needs.
     """
     t = raw if isinstance(raw, Table) else Table(raw or {}, source=source, path="estimation")
+    gate_timeout_s = t.number("gate_timeout_s", DEFAULT_GATE_TIMEOUT_S, min=0.0, max=MAX_GATE_TIMEOUT_S)
     sensors = []
     if t.has("sensors"):
         table = t.table("sensors")
@@ -144,11 +173,12 @@ def estimator_config_from_table(raw: Mapping[str, Any] | Table | None, *, source
                 sigma = np.radians(sigma)
             sensors.append(
                 SensorSpec(name, kind, sigma, s.number("timeout_s", d.timeout_s, min=0.0, min_exclusive=True), s.boolean("required", d.required),
-                           s.number("delay_s", d.latency_s, min=0.0, max=5.0))
+                           s.number("delay_s", d.latency_s, min=0.0, max=5.0),
+                           s.number("gate_timeout_s", gate_timeout_s, min=0.0, max=MAX_GATE_TIMEOUT_S))
             )
             s.reject_unknown()
     else:
-        sensors = [default_sensor(kind) for kind in DEFAULT_SENSORS]
+        sensors = [dataclasses.replace(default_sensor(kind), gate_timeout_s=gate_timeout_s) for kind in DEFAULT_SENSORS]
     config = EstimatorConfig(
         sensors=tuple(sensors),
         accel_psd=t.vector("accel_psd", 6, list(DEFAULT_ACCEL_PSD), min=0.0, broadcast=True),
@@ -161,6 +191,7 @@ def estimator_config_from_table(raw: Mapping[str, Any] | Table | None, *, source
         gps_max_depth_m=t.number("gps_max_depth_m", GPS_MAX_DEPTH_M, min=0.0),
         position_sigma_degraded_m=t.number("position_sigma_degraded_m", 5.0, min=0.0, min_exclusive=True),
         backend=t.string("backend", "compiled", choices=("compiled", "filterpy")),
+        gate_timeout_samples=t.integer("gate_timeout_samples", DEFAULT_GATE_TIMEOUT_SAMPLES, min=1, max=1000),
     )
     if np.any(config.initial_sigma <= 0):
         raise t.error("initial_sigma", "must be > 0 for every state")

@@ -34,6 +34,22 @@ physical range, a DVL without bottom lock, or a GPS fix while the vehicle is bel
 bound for ``gate_probability`` (a NaN NIS fails the comparison and is gated too). A sensor
 silent for longer than its timeout (no valid sample *arriving*; the fusion delay does not
 count as silence) is ``stale``. :meth:`health` sums this up for the loop.
+
+Recovery. A gate with nothing else shuts a sensor out for good once the estimate has drifted
+away from it (a model that is wrong, a start far off): every later sample disagrees by more
+than the covariance allows, and the filter flies on its model while it says it is sure. So,
+as ArduPilot's EKF3 does for height and position after its retry time, a sensor whose samples
+have all been gated for longer than its ``gate_timeout_s`` (sample time since its last fused
+sample, over at least ``gate_timeout_samples`` gated samples in a row: one outlier, or a
+burst shorter than the timeout, never does it) has the states it measures *reset* to the
+sample that times it out: those states set to the measurement (angles wrapped), their
+cross-covariances zeroed, their own covariance set to the measurement's R (what EKF3's
+``ResetHeight`` sets, the measurement noise). R and not R plus the innovation squared: after
+the reset the state *is* the measurement, so its error is the measurement's; the old
+innovation measured the state that the reset replaced. The sample is counted ``reset``
+(neither fused nor gated), and the timeout starts again from it. Every measurement of this
+filter selects states directly, so the reset is the same for each kind; a sensor's
+``gate_timeout_s = 0`` leaves it out.
 """
 
 from __future__ import annotations
@@ -115,6 +131,7 @@ class Health(enum.IntEnum):
 class SensorCounters(Counters):
     fused: int = 0
     gated: int = 0
+    reset: int = 0  # gated past the gate timeout: the states it measures were reset to it
     invalid: int = 0
     late: int = 0
     future: int = 0
@@ -200,6 +217,11 @@ class NavigationFilter:
         self._counter_list = [self.counters[name] for name in self._names]
         self._kinds = np.array([kernels.KIND_CODES[s.kind] for s in config.sensors], dtype=np.int64)
         self._rows = np.zeros((16, kernels.ROW_COLUMNS))
+        # the gate-timeout watch per slot (kernels.G_*): timeout, last fused time, gated run
+        self._gate = np.zeros((len(self._names), kernels.GATE_COLUMNS))
+        self._gate[:, kernels.G_TIMEOUT] = [s.gate_timeout_s for s in config.sensors]
+        self._gate[:, kernels.G_PASS_T] = float(t0)
+        self._gate_min_run = int(config.gate_timeout_samples)
         self._accel_psd = np.asarray(config.accel_psd, dtype=np.float64)
         self._gates = {s.name: float(chi2.ppf(config.gate_probability, len(s.indices))) for s in config.sensors if s.indices}
         self._H = {s.name: _selection(s.indices) for s in config.sensors}
@@ -440,15 +462,17 @@ class NavigationFilter:
     def process(self, sample: Sample) -> str:
         """Predict to the sample's time and fuse it now, without the fusion delay (replay of a
         time-ordered log, benchmarks). Returns what :meth:`push` refuses with, or "fused" /
-        "gated"."""
+        "gated" / "reset"."""
         z = self._accept(sample, live=False)  # a time-ordered log: its clock is the samples'
         if isinstance(z, str):
             return z
         counters = self.counters[sample.sensor]
-        before = counters.fused
+        before = counters.fused, counters.reset
         self._predict_and_fuse(sample.t, sample.sensor, z)
         self._newest = max(self._newest, sample.t)
-        return "fused" if counters.fused > before else "gated"
+        if counters.fused > before[0]:
+            return "fused"
+        return "reset" if counters.reset > before[1] else "gated"
 
     # ----------------------------------------------------------------------------------
     # time
@@ -588,13 +612,41 @@ class NavigationFilter:
                 counters.nis.append(nis)
                 if accepted:
                     counters.fused += 1
+                    self._gate_passed(self._slot[spec.name], t_s)
                 else:
-                    counters.gated += 1
+                    self._gated(spec, counters, t_s, z)
                 return
         self._predict_to(t_s)
-        self._fuse(name, z)
+        self._fuse(name, z, t_s)
 
-    def _fuse(self, name: str, z: np.ndarray) -> None:
+    def _gate_passed(self, slot: int, t_s: float) -> None:
+        """The gate-timeout watch after a fused sample (:func:`kernels.gate_timed_out`)."""
+        gate = self._gate
+        gate[slot, kernels.G_PASS_T] = t_s
+        gate[slot, kernels.G_RUN] = 0.0
+
+    def _gated(self, spec: SensorSpec, counters: SensorCounters, t_s: float, z: np.ndarray) -> None:
+        """A sample the gate rejected: counted gated, or, when it times the sensor's gate out
+        (the readable twin of :func:`kernels.gate_timed_out`), the states it measures reset
+        to it and counted reset."""
+        gate = self._gate
+        slot = self._slot[spec.name]
+        run = gate[slot, kernels.G_RUN] + 1.0
+        timeout = gate[slot, kernels.G_TIMEOUT]
+        if not (timeout > 0.0 and run >= self._gate_min_run and t_s - gate[slot, kernels.G_PASS_T] > timeout):
+            gate[slot, kernels.G_RUN] = run
+            counters.gated += 1
+            return
+        gate[slot, kernels.G_PASS_T] = t_s
+        gate[slot, kernels.G_RUN] = 0.0
+        ekf = self._ekf
+        if self._compiled:
+            ekf.x, ekf.P = kernels.reset_packed(ekf.x, ekf.P, self._sensor_constants[spec.name], z)
+        else:
+            ekf.x, ekf.P = _reset_to_measurement(ekf.x, ekf.P, z, self._index[spec.name], self._R[spec.name], spec.angles)
+        counters.reset += 1
+
+    def _fuse(self, name: str, z: np.ndarray, t_s: float) -> None:
         spec = self.config.by_name[name]
         counters = self.counters[spec.name]
         ekf = self._ekf
@@ -609,9 +661,10 @@ class NavigationFilter:
             )
             counters.nis.append(nis)
             if not accepted:
-                counters.gated += 1
+                self._gated(spec, counters, t_s, z)
                 return
             counters.fused += 1
+            self._gate_passed(self._slot[spec.name], t_s)
             return
         y = z - ekf.x[idx]
         for k, angle in enumerate(spec.angles):
@@ -624,13 +677,14 @@ class NavigationFilter:
             nis = math.nan
         counters.nis.append(nis)
         if not (nis <= self._gates[spec.name]):  # NaN fails this comparison and is gated
-            counters.gated += 1
+            self._gated(spec, counters, t_s, z)
             return
         angles = spec.angles
         ekf.update(z, HJacobian=lambda x, H=H: H, Hx=lambda x, H=H: H @ x, R=R, residual=_residual(angles))
         ekf.P = 0.5 * (ekf.P + ekf.P.T)
         self._wrap_angles()
         counters.fused += 1
+        self._gate_passed(self._slot[spec.name], t_s)
 
     def _wrap_angles(self) -> None:
         x = self._ekf.x
@@ -657,7 +711,7 @@ class NavigationFilter:
         return Health.OK
 
     def report(self) -> dict[str, dict[str, object]]:
-        """Counters per sensor (fused, gated, invalid, late, unused, stale)."""
+        """Counters per sensor (fused, gated, reset, invalid, late, future, unused, stale)."""
         return {name: c.as_dict() for name, c in self.counters.items()}
 
 
@@ -665,6 +719,25 @@ def _all_within(z: np.ndarray, bound: float) -> bool:
     """Every entry finite and within ±bound (scalar compares: cheaper than numpy on 2-3 entries;
     a NaN fails the comparison)."""
     return all(-bound <= v <= bound for v in z.tolist())
+
+
+def _reset_to_measurement(x: np.ndarray, P: np.ndarray, z: np.ndarray, idx: np.ndarray, R: np.ndarray, angles: tuple[bool, ...]):
+    """The reset of :func:`kernels.reset_to_measurement` in numpy (the filterpy backend's):
+    the measured states set to ``z`` (angles wrapped into (-pi, pi]), their rows and columns
+    of P zeroed, their block set to R. Returns new (x, P)."""
+    x = x.copy()
+    x[idx] = [_wrap(v) if angle else v for v, angle in zip(z.tolist(), angles)]
+    P = P.copy()
+    P[idx, :] = 0.0
+    P[:, idx] = 0.0
+    P[np.ix_(idx, idx)] = R
+    return x, P
+
+
+def _wrap(v: float) -> float:
+    """v wrapped into (-pi, pi] (the compiled update's arithmetic)."""
+    w = (v + math.pi) % (2.0 * math.pi)
+    return (2.0 * math.pi if w == 0.0 else w) - math.pi
 
 
 def _selection(indices: tuple[int, ...]) -> np.ndarray:

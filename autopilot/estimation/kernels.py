@@ -211,6 +211,78 @@ def predict_and_update_packed(x, P, t0, t1, tau, settings, p, sensor, z):
     return predict_and_update(x, P, t0, t1, tau, settings[0], settings[1:7], p, z, idx, R, angles, sensor[0])
 
 
+@njit(cache=True)
+def wrap_angle(v):
+    """v wrapped into (-pi, pi], by the arithmetic :func:`gated_update` wraps with."""
+    w = (v + np.pi) % (2.0 * np.pi)
+    if w == 0.0:
+        w = 2.0 * np.pi
+    return w - np.pi
+
+
+@njit(cache=True)
+def reset_to_measurement(x, P, z, idx, R, angles):
+    """The states a sensor measures (rows ``idx``) set to its measurement ``z`` (angles
+    wrapped into (-pi, pi]), their cross-covariances with every other state zeroed and their
+    own block set to the measurement's covariance ``R``: after the reset the state's error
+    is the measurement's. Returns new (x, P); the inputs are not written."""
+    m = idx.shape[0]
+    x_new = x.copy()
+    P_new = P.copy()
+    for a in range(m):
+        x_new[idx[a]] = wrap_angle(z[a]) if angles[a] else z[a]
+    n = x.shape[0]
+    for a in range(m):
+        i = idx[a]
+        for j in range(n):
+            P_new[i, j] = 0.0
+            P_new[j, i] = 0.0
+    for a in range(m):
+        for b in range(m):
+            P_new[idx[a], idx[b]] = R[a, b]
+    return x_new, P_new
+
+
+@njit(cache=True)
+def reset_packed(x, P, sensor, z):
+    """:func:`reset_to_measurement` with one sensor's packed constants (:func:`pack_sensor`)."""
+    m = int(sensor[1])
+    idx = np.empty(m, dtype=np.int64)
+    angles = np.empty(m, dtype=np.bool_)
+    for a in range(m):
+        idx[a] = int(sensor[2 + a])
+        angles[a] = sensor[2 + m + a] != 0.0
+    R = sensor[2 + 2 * m : 2 + 2 * m + m * m].copy().reshape((m, m))
+    return reset_to_measurement(x, P, z[:m].copy(), idx, R, angles)
+
+
+# columns of the gate-timeout watch (one row per sensor slot): the sensor's timeout (s; 0:
+# none), the measurement time of its last fused sample (or of its last reset), and how many
+# of its samples in a row the gate has rejected since
+G_TIMEOUT, G_PASS_T, G_RUN = 0, 1, 2
+GATE_COLUMNS = 3
+
+
+@njit(cache=True)
+def gate_timed_out(gate, slot, t_s, accepted, min_run):
+    """The gate-timeout watch after one sample of sensor ``slot`` measured at ``t_s`` went
+    through the gate (``accepted``): True when the states it measures are to be reset to it,
+    which is when it was rejected, at least ``min_run`` samples in a row were, and its last
+    fused sample is more than its timeout older. ``gate`` (slots, GATE_COLUMNS) is written."""
+    if accepted:
+        gate[slot, G_PASS_T] = t_s
+        gate[slot, G_RUN] = 0.0
+        return False
+    run = gate[slot, G_RUN] + 1.0
+    timeout = gate[slot, G_TIMEOUT]
+    if timeout > 0.0 and run >= min_run and t_s - gate[slot, G_PASS_T] > timeout:
+        gate[slot, G_PASS_T] = t_s
+        gate[slot, G_RUN] = 0.0
+        return True
+    gate[slot, G_RUN] = run
+    return False
+
+
 # the sensor kinds as the compiled acceptance knows them
 KIND_CODES = {"pressure": 0, "ahrs": 1, "gyro": 2, "dvl": 3, "usbl": 4, "gps": 5, "imu": 6}
 K_PRESSURE, K_AHRS, K_GYRO, K_DVL, K_USBL, K_GPS, K_IMU = 0, 1, 2, 3, 4, 5, 6

@@ -56,10 +56,10 @@ def _same(a, b, where: str) -> None:
     assert (a.estimate.t, a.estimate.horizon_t, a.estimate.health) == (b.estimate.t, b.estimate.horizon_t, b.estimate.health), where
 
 
-def side_by_side(scenario, law: str, *, keep=lambda sample, t: True, before_cycle=None):
+def side_by_side(scenario, law: str, *, keep=lambda sample, t: True, before_cycle=None, alter=None):
     """Fly ``scenario`` with both paths; returns (readable, compiled, paths of the compiled one).
-    ``keep(sample, t)`` picks the samples both get; ``before_cycle(k, t, autopilot)`` acts on
-    each autopilot alike before its cycle."""
+    ``keep(sample, t)`` picks the samples both get, ``alter(sample, t)`` stands in for each;
+    ``before_cycle(k, t, autopilot)`` acts on each autopilot alike before its cycle."""
     vehicle = SimulatedVehicle(scenario)
     readable = build_autopilot(scenario, law)
     readable.cycle_path = "readable"
@@ -70,6 +70,8 @@ def side_by_side(scenario, law: str, *, keep=lambda sample, t: True, before_cycl
     for k in range(scenario.steps + 1):
         now = vehicle.t
         samples = [s for s in vehicle.sense() if keep(s, now)]
+        if alter is not None:
+            samples = [alter(s, now) for s in samples]
         outs = []
         for autopilot in (readable, compiled):
             if before_cycle is not None:
@@ -135,6 +137,29 @@ def test_a_failsafe_hands_the_period_to_the_readable_path_and_the_paths_stay_the
     tripped = next(k for k, e in enumerate(paths) if k > 1 and e == "readable")
     assert 3.4 <= tripped * scenario.step_s <= 3.7  # the pressure timeout is 0.5 s
     assert paths[:tripped].count("readable") == 1
+
+
+def test_a_sensor_reset_after_its_gate_timeout_is_the_same_on_both_paths():
+    # from 1 s the depth sensor reads 3 m deeper than the vehicle is, and the heading 0.6 rad
+    # further: both are gated, then reset when their 2 s gate timeout passes; the estimate
+    # jumps, the law answers it, and both paths must do it all alike
+    scenario = dataclasses.replace(load_scenario("seed-path1-t200"), duration_s=6.0)
+    est = scenario.estimation
+    sensors = tuple(dataclasses.replace(s, gate_timeout_s=2.0) for s in est.filter.sensors)
+    scenario = dataclasses.replace(scenario, estimation=dataclasses.replace(est, filter=dataclasses.replace(est.filter, sensors=sensors)))
+
+    def alter(sample, t):
+        if isinstance(sample, PressureSample) and sample.t >= 1.0:
+            return dataclasses.replace(sample, pressure_pa=sample.pressure_pa + 1025.0 * 9.80665 * 3.0)
+        if isinstance(sample, AttitudeSample) and sample.t >= 1.0:
+            return dataclasses.replace(sample, rpy_rad=sample.rpy_rad + np.array([0.0, 0.0, 0.6]))
+        return sample
+
+    readable, compiled, paths = side_by_side(scenario, "computed-torque", alter=alter)
+    report = compiled.navigation.report()
+    assert report["pressure"]["reset"] == 1 and report["ahrs"]["reset"] == 1, report
+    assert paths.count("compiled") == len(paths) - 1  # the resets happened in the compiled call
+    assert report["pressure"]["fused"] > 50 and report["pressure"]["gated"] > 30
 
 
 def test_outside_its_cover_the_loop_flies_the_readable_path_and_says_why():

@@ -519,8 +519,8 @@ def test_health_ok_when_fresh_and_report_counts_per_sensor():
     rep = f.report()
     assert set(rep) == {"pressure", "ahrs", "gyro", "dvl", "usbl"}
     for name, row in rep.items():
-        assert set(row) == {"fused", "gated", "invalid", "late", "future", "unused", "stale"}
-        assert row["stale"] is False
+        assert set(row) == {"fused", "gated", "reset", "invalid", "late", "future", "unused", "stale"}
+        assert row["stale"] is False and row["reset"] == 0
         # every sample measured up to the horizon (4.69 s) was fused (none gated at rest)
         n = sum(1 for k in range(500) if k % EVERY[name] == 0 and k * DT <= f.t + 1e-9)
         assert row["fused"] + row["gated"] == n, name

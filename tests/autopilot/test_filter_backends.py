@@ -2,6 +2,7 @@
 through both give the same state and covariance to round-off."""
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -19,9 +20,11 @@ from autopilot.model import VehicleModel
 from autopilot.configfiles import load_vehicle
 
 
-def _run(backend: str, vehicle: str, fidelity: str, outlier: bool):
+def _run(backend: str, vehicle: str, fidelity: str, outlier: bool, step: bool = False):
+    """400 steps of 10 ms; ``step``: from 1.5 s the depth reads 3 m deeper and the heading
+    0.8 rad further, and the gate times out after 1 s (both reset, in both backends)."""
     model = VehicleModel(load_vehicle(vehicle), fidelity)
-    config = dataclasses.replace(estimator_config_from_table({}), backend=backend)
+    config = dataclasses.replace(estimator_config_from_table({"gate_timeout_s": 1.0} if step else {}), backend=backend)
     nav = NavigationFilter(model, config, x0=np.r_[0.0, 0.0, 2.0, 0.0, 0.0, 3.1, np.zeros(6)])
     rng = np.random.default_rng(5)
     verdicts = []
@@ -29,10 +32,12 @@ def _run(backend: str, vehicle: str, fidelity: str, outlier: bool):
         t = k * 0.01
         nav.set_input(t, np.array([5.0, 1.0, 2.0, 0.0, 0.0, 0.3]) * np.sin(0.05 * k))
         # heading near ±pi so that the wrapped residual matters
-        verdicts.append(nav.push(AttitudeSample(t, np.array([0.01, -0.02, -3.13]) + rng.normal(0, 0.005, 3))))
+        turn = 0.8 if step and k >= 150 else 0.0
+        deeper = 3.0 if step and k >= 150 else 0.0
+        verdicts.append(nav.push(AttitudeSample(t, np.array([0.01, -0.02, -3.13 - turn]) + rng.normal(0, 0.005, 3))))
         verdicts.append(nav.push(GyroSample(t, rng.normal(0, 0.003, 3))))
         if k % 5 == 0:
-            verdicts.append(nav.push(PressureSample(t, 101325 + 1025 * 9.80665 * 2 + rng.normal(0, 20))))
+            verdicts.append(nav.push(PressureSample(t, 101325 + 1025 * 9.80665 * (2 + deeper) + rng.normal(0, 20))))
         if k % 12 == 0:
             verdicts.append(nav.push(DvlSample(t, np.array([0.1, 0.0, 0.0]) + rng.normal(0, 0.01, 3))))
         if k % 100 == 0:
@@ -53,3 +58,18 @@ def test_compiled_backend_matches_filterpy(vehicle, fidelity):
     # round-off in a Jacobian by differences grows over 400 steps: 1e-6 relative, 1e-12 absolute
     np.testing.assert_allclose(compiled.P, reference.P, rtol=1e-6, atol=1e-12)
     np.testing.assert_allclose(compiled.counters["ahrs"].nis, reference.counters["ahrs"].nis, rtol=1e-8)
+
+
+@pytest.mark.parametrize("vehicle, fidelity", [("bluerov2-heavy", "full"), ("seed-auv", "seed")])
+def test_the_backends_reset_a_timed_out_sensor_alike(vehicle, fidelity):
+    compiled, v1 = _run("compiled", vehicle, fidelity, outlier=False, step=True)
+    reference, v2 = _run("filterpy", vehicle, fidelity, outlier=False, step=True)
+    assert v1 == v2
+    assert compiled.report() == reference.report()
+    for name in ("pressure", "ahrs"):  # each reset once, its samples fused again after
+        assert compiled.counters[name].reset == 1 and compiled.counters[name].fused > 10, name
+    assert math.pi - 1.0 < compiled.x[5] <= math.pi  # the heading reset across ±pi: -3.93 wrapped to 2.35
+    np.testing.assert_allclose(compiled.x, reference.x, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(compiled.P, reference.P, rtol=1e-6, atol=1e-12)
+    for name in ("pressure", "ahrs"):  # a NIS near zero keeps the round-off of its innovation: atol too
+        np.testing.assert_allclose(compiled.counters[name].nis, reference.counters[name].nis, rtol=1e-8, atol=1e-9)
