@@ -676,7 +676,7 @@ def _cmd_consistency(args: argparse.Namespace) -> int:
     for name, value in c.nis.items():
         a, b = c.nis_interval[name]
         print(f"  mean NIS {name:<9} {value:.3f}  (95 % interval {a:.2f}..{b:.2f}) {'inside' if a <= value <= b else 'OUTSIDE'}")
-    print(f"  gated: {c.gated_share:.3%} of the samples that reached the gate")
+    print(f"  gated: {c.gated_share:.3%} of the samples that reached the gate (those that reset the filter to them included)")
     return 0
 
 

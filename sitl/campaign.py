@@ -526,16 +526,17 @@ def execute_run(spec: CampaignSpec, run: RunSpec, hook: Callable[[CampaignSpec, 
 
 
 #: what a run on the navigation filter adds to its row (:func:`navigation_columns`)
-NAVIGATION_COLUMNS = ("nav_max_error_m", "nav_max_depth_error_m", "nav_gated_share", "nav_pressure_gated_share")
+NAVIGATION_COLUMNS = ("nav_max_error_m", "nav_max_depth_error_m", "nav_gated_share", "nav_pressure_gated_share", "nav_resets")
 
 
 def navigation_columns(result, transient_s: float) -> dict[str, float]:
     """For a run flown on the navigation filter's estimate: the largest horizontal and depth
-    error of the estimate the law flew on after ``transient_s`` (m), and the share of the
+    error of the estimate the law flew on after ``transient_s`` (m), the share of the
     samples that reached the filter's gate and were rejected there (all sensors, and the
-    pressure sensor alone; NaN when none reached it). A law can only hold the vehicle where
-    its estimate says it is: a run whose estimate is lost diverges whatever the law. {} for
-    a truth-fed run."""
+    pressure sensor alone; NaN when none reached it; a sample that timed the gate out and
+    reset the states it measures was rejected too), and the number of those resets. A law can
+    only hold the vehicle where its estimate says it is: a run whose estimate is lost diverges
+    whatever the law. {} for a truth-fed run."""
     rec = result.estimation
     if rec is None:
         return {}
@@ -543,7 +544,7 @@ def navigation_columns(result, transient_s: float) -> dict[str, float]:
     if not after.any():
         after = np.ones_like(result.t, dtype=bool)
     error = rec.eta_ned[after, 0:3] - result.eta_ned[after, 0:3]
-    counts = {name: (int(c.get("fused", 0)), int(c.get("gated", 0))) for name, c in rec.counters.items()}
+    counts = {name: (int(c.get("fused", 0)), int(c.get("gated", 0)) + int(c.get("reset", 0))) for name, c in rec.counters.items()}
 
     def share(pairs) -> float:
         fused = sum(f for f, _ in pairs)
@@ -555,6 +556,7 @@ def navigation_columns(result, transient_s: float) -> dict[str, float]:
         "nav_max_depth_error_m": float(np.max(np.abs(error[:, 2]))),
         "nav_gated_share": share(counts.values()),
         "nav_pressure_gated_share": share([counts[k] for k in counts if k == "pressure"]),
+        "nav_resets": float(sum(int(c.get("reset", 0)) for c in rec.counters.values())),
     }
 
 

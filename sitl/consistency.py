@@ -71,7 +71,7 @@ def monte_carlo(
                 nis.setdefault(name, []).append(float(np.mean(values)))
         for counters in rec.counters.values():
             fused += int(counters["fused"])
-            gated += int(counters["gated"])
+            gated += int(counters["gated"]) + int(counters.get("reset", 0))  # a reset was rejected at the gate too
     means = {name: float(np.mean(v)) for name, v in nis.items()}
     return Consistency(
         runs=runs,

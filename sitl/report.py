@@ -215,12 +215,12 @@ def estimation_markdown(rows: list[EstimationMetrics]) -> str:
     if rows:
         sensors = list(rows[0].counters)
         lines += ["", "Per sensor (first law): mean NIS (its dimension if consistent) and counters:", ""]
-        lines.append("| sensor | mean NIS | fused | gated | invalid | late | stale at end |")
-        lines.append("|---|---|---|---|---|---|---|")
+        lines.append("| sensor | mean NIS | fused | gated | reset | invalid | late | stale at end |")
+        lines.append("|---|---|---|---|---|---|---|---|")
         for name in sensors:
             c = rows[0].counters[name]
             lines.append(
-                f"| {name} | {rows[0].nis.get(name, math.nan):.3g} | {c['fused']} | {c['gated']} | {c['invalid']} | {c['late']} | {c['stale']} |"
+                f"| {name} | {rows[0].nis.get(name, math.nan):.3g} | {c['fused']} | {c['gated']} | {c.get('reset', 0)} | {c['invalid']} | {c['late']} | {c['stale']} |"
             )
     return "\n".join(lines)
 

@@ -6,7 +6,9 @@ called ``fusion_delay_s`` after the first samples, the allocator's constrained p
 first saturation). So the pilot first flies a throwaway copy of its own autopilot on
 synthetic samples of every sensor it has, long enough to fuse each, through every law it
 may be switched to, through the modes' different axis sets, and through a saturating
-allocation. Nothing of that copy survives; the kernels stay compiled (and cached on disk).
+allocation. The filter's reset to a measurement (after a sensor's gate timeout, seconds of
+sample time that a warm-up does not fly) is compiled by one call on a throwaway state. Nothing
+of that copy survives; the kernels stay compiled (and cached on disk).
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import numpy as np
 
 from autopilot.build import build_autopilot
 from autopilot.configuration import AutopilotConfig
+from autopilot.estimation import kernels
 from autopilot.estimation.samples import AttitudeSample, DvlSample, GpsSample, GyroSample, ImuSample, PressureSample, UsblSample
 from autopilot.loop import ManualInput, Mode
 
@@ -76,6 +79,9 @@ def warm_up(config: AutopilotConfig, law: str) -> int:
         big = np.full(6, 1e4)
         autopilot.actuation.allocator.allocate(big)
         autopilot.actuation.allocator.allocate(-big)
+    if config.estimation is not None:  # the gate timeout's reset (the readable filter calls it)
+        sensor = kernels.pack_sensor(np.array([2]), np.eye(1), np.zeros(1), 1.0)
+        kernels.reset_packed(np.zeros(12), np.eye(12), sensor, np.ones(1))
     return cycles
 
 

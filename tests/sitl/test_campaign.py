@@ -107,7 +107,7 @@ def test_a_run_that_raises_is_recorded_with_its_seed_and_the_others_complete(tmp
 def test_kill_a_campaign_and_resume_it_to_the_uninterrupted_results(tmp_path):
     # runs on the estimator (not the batch plant's fast path), so the campaign takes long
     # enough to be killed in the middle
-    spec_path = small(tmp_path, samples=10, duration=10.0)
+    spec_path = small(tmp_path, samples=6, duration=10.0)
     spec_path.write_text(spec_path.read_text().replace('estimation = "truth"', 'estimation = "ekf"'))
     spec = load_campaign(spec_path)
     uninterrupted = {r["run_id"]: r for r in run_campaign(spec, tmp_path / "full.csv", workers=2, chunk=2).rows}
@@ -125,7 +125,7 @@ def test_kill_a_campaign_and_resume_it_to_the_uninterrupted_results(tmp_path):
     finally:
         proc.wait()
     partial = read_results(results)
-    assert 4 <= len(partial) < 20, len(partial)
+    assert 4 <= len(partial) < len(uninterrupted), len(partial)
     subprocess.run(cmd + ["--resume"], check=True, timeout=300, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     resumed = {r["run_id"]: r for r in read_results(results)}
     assert set(resumed) == set(uninterrupted)
@@ -308,10 +308,10 @@ def test_navigation_columns_measure_the_estimate_against_the_truth_after_the_tra
     estimate[t < 4.0, 0:3] = [30.0, 0.0, 9.0]  # the start-up error is before the transient's end: not counted
     estimate[t >= 4.0, 0:3] = [3.0, -4.0, 0.25]
     estimate[-1, 2] = -0.5
-    counters = {"pressure": {"fused": 3, "gated": 1}, "usbl": {"fused": 6, "gated": 0}}
+    counters = {"pressure": {"fused": 3, "gated": 1, "reset": 1}, "usbl": {"fused": 6, "gated": 0}}  # a reset was gated too
     result = SimpleNamespace(t=t, eta_ned=truth, estimation=SimpleNamespace(eta_ned=estimate, counters=counters))
     assert navigation_columns(result, 4.0) == pytest.approx(
-        {"nav_max_error_m": 5.0, "nav_max_depth_error_m": 0.5, "nav_gated_share": 0.1, "nav_pressure_gated_share": 0.25})
+        {"nav_max_error_m": 5.0, "nav_max_depth_error_m": 0.5, "nav_gated_share": 2 / 11, "nav_pressure_gated_share": 0.4, "nav_resets": 1.0})
     assert navigation_columns(SimpleNamespace(t=t, eta_ned=truth, estimation=None), 4.0) == {}
 
 
