@@ -10,6 +10,9 @@ BIN := $(VENV)/bin
 PIP := $(BIN)/python -m pip --disable-pip-version-check
 RUN_STAMP := $(VENV)/.stamp-run
 TEST_STAMP := $(VENV)/.stamp-test
+# make test runs the tests on this many processes (pytest-xdist), a test file to a process,
+# the slowest files first (tests/drivers/conftest.py)
+TEST_WORKERS ?= 2
 
 .PHONY: run test bench fuzz golden clean
 
@@ -32,7 +35,7 @@ run: $(RUN_STAMP)
 	$(BIN)/auvbridge run bluerov2-heavy-survey --laws computed-torque pd --out out/run-survey
 
 test: $(TEST_STAMP)
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder
 
 bench: $(RUN_STAMP)
 	$(BIN)/python -m benchmarks

@@ -133,6 +133,12 @@ def _busy(n: int = 2) -> list[subprocess.Popen]:
     return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
 
 
+def _load_beside() -> int:
+    """How many CPU-bound processes a test starts to load the machine by two: one where
+    pytest-xdist runs another worker beside this one (``make test``), which is the other."""
+    return 1 if os.environ.get("PYTEST_XDIST_WORKER") else 2
+
+
 @pytest.mark.timing
 def test_a_paused_pilot_in_lockstep_stays_armed_and_flies_the_same(tmp_path):
     """SIGSTOP for 2 s mid-flight, chosen by the flight's progress (the vehicle's clock in its
@@ -186,7 +192,7 @@ def test_a_flight_a_failsafe_cuts_short_fails_and_run_exits_non_zero(tmp_path):
 @pytest.mark.timing
 def test_a_cold_cache_under_load_flies_what_a_warm_one_does(tmp_path, monkeypatch):
     """An empty NUMBA_CACHE_DIR (everything compiles, seconds per kernel) and two CPU-bound
-    processes beside the run: the flight is the warm one's, to 1e-6 relative, and no stall
+    processes beside the run (:func:`_load_beside`): the flight is the warm one's, to 1e-6 relative, and no stall
     disarms it (both processes compile before the vehicle is armed)."""
     path = _write(tmp_path, "short.toml", SHORT_FLIGHT)
     scenario = load_scenario(path)
@@ -194,7 +200,7 @@ def test_a_cold_cache_under_load_flies_what_a_warm_one_does(tmp_path, monkeypatc
     cache = tmp_path / "empty-numba-cache"
     cache.mkdir()
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(cache))
-    busy = _busy()
+    busy = _busy(_load_beside())
     try:
         cold = run_two_process(str(path), scenario, "computed-torque", tmp_path / "cold", log=lambda *_: None)
     finally:
