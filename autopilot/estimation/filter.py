@@ -60,8 +60,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from filterpy.kalman import ExtendedKalmanFilter
-from scipy.stats import chi2
+from scipy.special import gammaincinv
 
 from autopilot.counters import Counters, not_reported
 from autopilot.errors import AuvbridgeError
@@ -156,16 +155,38 @@ class Estimate:
     health: Health
 
 
-class _ModelEKF(ExtendedKalmanFilter):
-    """filterpy's EKF with the state prediction done by the vehicle model (RK4)."""
+def _model_ekf(packed: np.ndarray):
+    """filterpy's EKF with the state prediction done by the vehicle model (RK4). filterpy is
+    imported here, by the backend that uses it: importing it loads scipy.stats and
+    scipy.ndimage, most of a pilot process's start-up."""
+    from filterpy.kalman import ExtendedKalmanFilter
 
-    def __init__(self, packed: np.ndarray):
-        super().__init__(dim_x=12, dim_z=1)
-        self._packed = packed
+    class ModelEKF(ExtendedKalmanFilter):
+        def __init__(self):
+            super().__init__(dim_x=12, dim_z=1)
 
-    def predict_x(self, u=0):
-        tau, dt = u
-        self.x = _rk4(self.x, tau, dt, self._packed)
+        def predict_x(self, u=0):
+            tau, dt = u
+            self.x = _rk4(self.x, tau, dt, packed)
+
+    return ModelEKF()
+
+
+class _Moments:
+    """The state and its covariance: all the compiled backend keeps of an EKF (its kernels
+    compute the rest)."""
+
+    __slots__ = ("x", "P")
+
+    def __init__(self):
+        self.x = np.zeros(12)
+        self.P = np.eye(12)
+
+
+def _chi2_quantile(probability: float, dof: int) -> float:
+    """The chi-square distribution's ``probability`` quantile for ``dof`` degrees of freedom
+    (scipy.stats.chi2.ppf computes it the same way: 2 P⁻¹(dof/2, probability))."""
+    return float(2.0 * gammaincinv(0.5 * dof, probability))
 
 
 _NO_CURRENT = np.zeros(3)
@@ -183,8 +204,8 @@ class NavigationFilter:
         self.model = model
         self.config = config
         self._packed = model.packed
-        self._ekf = _ModelEKF(self._packed)
         self._compiled = config.backend == "compiled"
+        self._ekf = _Moments() if self._compiled else _model_ekf(self._packed)
         self._ekf.x = np.zeros(12) if x0 is None else np.array(x0, dtype=np.float64)
         self._ekf.P = np.diag(np.asarray(config.initial_sigma, dtype=np.float64) ** 2)
         self._t = float(t0)  # the horizon: time of x and P
@@ -223,7 +244,7 @@ class NavigationFilter:
         self._gate[:, kernels.G_PASS_T] = float(t0)
         self._gate_min_run = int(config.gate_timeout_samples)
         self._accel_psd = np.asarray(config.accel_psd, dtype=np.float64)
-        self._gates = {s.name: float(chi2.ppf(config.gate_probability, len(s.indices))) for s in config.sensors if s.indices}
+        self._gates = {s.name: _chi2_quantile(config.gate_probability, len(s.indices)) for s in config.sensors if s.indices}
         self._H = {s.name: _selection(s.indices) for s in config.sensors}
         self._index = {s.name: np.array(s.indices, dtype=np.intp) for s in config.sensors}
         self._angle_mask = {s.name: np.array(s.angles, dtype=np.bool_) for s in config.sensors}

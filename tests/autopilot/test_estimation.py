@@ -309,7 +309,7 @@ def _stream(seed: int, k_end: int) -> list:
 def test_out_of_order_and_duplicate_samples_never_predict_with_nonpositive_dt(monkeypatch, backend):
     dts, output_steps = [], []
     transition, predict, predict_over = kernels.transition_and_half, kernels.predict, kernels.predict_over_inputs
-    predict_x = filter_module._ModelEKF.predict_x
+    rk4 = filter_module._rk4
 
     def recording_transition(x, tau, dt, p):  # the filterpy backend's F
         dts.append(dt)
@@ -321,9 +321,9 @@ def test_out_of_order_and_duplicate_samples_never_predict_with_nonpositive_dt(mo
 
     ekf_dts = []
 
-    def recording_predict_x(self, u=0):  # filterpy's predict of the state
-        ekf_dts.append(u[1])
-        return predict_x(self, u)
+    def recording_rk4(x, tau, dt, p):  # filterpy's predict of the state (its predict_x)
+        ekf_dts.append(dt)
+        return rk4(x, tau, dt, p)
 
     def recording_predict_over(x, in_t, in_tau, lo, hi, t0, t1, max_step, p):  # the output prediction
         output_steps.append(t1 - t0)  # a span of 0 takes no step (advance twice to one time)
@@ -339,7 +339,7 @@ def test_out_of_order_and_duplicate_samples_never_predict_with_nonpositive_dt(mo
     monkeypatch.setattr(kernels, "transition_and_half", recording_transition)
     monkeypatch.setattr(kernels, "predict", recording_predict)
     monkeypatch.setattr(kernels, "predict_over_inputs", recording_predict_over)
-    monkeypatch.setattr(filter_module._ModelEKF, "predict_x", recording_predict_x)
+    monkeypatch.setattr(filter_module, "_rk4", recording_rk4)
 
     k_end = 800
     stream = _stream(21, k_end)
