@@ -134,9 +134,17 @@ def _busy(n: int = 2) -> list[subprocess.Popen]:
 
 
 def _load_beside() -> int:
-    """How many CPU-bound processes a test starts to load the machine by two: one where
-    pytest-xdist runs another worker beside this one (``make test``), which is the other."""
-    return 1 if os.environ.get("PYTEST_XDIST_WORKER") else 2
+    """How many CPU-bound processes a test starts so that two run beside it: two, less those
+    already running. ``AUVBRIDGE_CPU_BOUND_BESIDE`` says how many the caller runs (``.ci/run``
+    sets it to its two for the timing pass); where pytest-xdist runs the suite's other worker
+    beside this one (``make test``), that worker's tests are one."""
+    try:
+        beside = int(os.environ.get("AUVBRIDGE_CPU_BOUND_BESIDE", "0"))
+    except ValueError:
+        beside = 0
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        beside += 1
+    return max(0, 2 - beside)
 
 
 @pytest.mark.timing
