@@ -129,13 +129,7 @@ def _predict_to(x, P, t_h, t, in_t, in_tau, lo, hi, step, psd, p):
 @njit(cache=True)
 def _fuse(x, P, sensor, z):
     """The gated update with one sensor's packed constants (``kernels.pack_sensor``)."""
-    m = int(sensor[1])
-    idx = np.empty(m, dtype=np.int64)
-    angles = np.empty(m, dtype=np.bool_)
-    for a in range(m):
-        idx[a] = int(sensor[2 + a])
-        angles[a] = sensor[2 + m + a] != 0.0
-    R = sensor[2 + 2 * m : 2 + 2 * m + m * m].copy().reshape((m, m))
+    m, idx, angles, R = filter_kernels.unpack_sensor(sensor)
     return filter_kernels.gated_update(x, P, z[:m].copy(), idx, R, angles, sensor[0])
 
 

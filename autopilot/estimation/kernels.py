@@ -198,9 +198,8 @@ def pack_sensor(idx: np.ndarray, R: np.ndarray, angles: np.ndarray, gate: float)
 
 
 @njit(cache=True)
-def predict_and_update_packed(x, P, t0, t1, tau, settings, p, sensor, z):
-    """:func:`predict_and_update` with its constants packed (numba's dispatch costs ~0.3 µs
-    per argument): ``settings`` = [max_step, accel_psd (6)], ``sensor`` from :func:`pack_sensor`."""
+def unpack_sensor(sensor):
+    """One sensor's constants from :func:`pack_sensor`: (m, idx, angle flags, R)."""
     m = int(sensor[1])
     idx = np.empty(m, dtype=np.int64)
     angles = np.empty(m, dtype=np.bool_)
@@ -208,6 +207,14 @@ def predict_and_update_packed(x, P, t0, t1, tau, settings, p, sensor, z):
         idx[a] = int(sensor[2 + a])
         angles[a] = sensor[2 + m + a] != 0.0
     R = sensor[2 + 2 * m : 2 + 2 * m + m * m].copy().reshape((m, m))
+    return m, idx, angles, R
+
+
+@njit(cache=True)
+def predict_and_update_packed(x, P, t0, t1, tau, settings, p, sensor, z):
+    """:func:`predict_and_update` with its constants packed (numba's dispatch costs ~0.3 µs
+    per argument): ``settings`` = [max_step, accel_psd (6)], ``sensor`` from :func:`pack_sensor`."""
+    m, idx, angles, R = unpack_sensor(sensor)
     return predict_and_update(x, P, t0, t1, tau, settings[0], settings[1:7], p, z, idx, R, angles, sensor[0])
 
 
@@ -246,13 +253,7 @@ def reset_to_measurement(x, P, z, idx, R, angles):
 @njit(cache=True)
 def reset_packed(x, P, sensor, z):
     """:func:`reset_to_measurement` with one sensor's packed constants (:func:`pack_sensor`)."""
-    m = int(sensor[1])
-    idx = np.empty(m, dtype=np.int64)
-    angles = np.empty(m, dtype=np.bool_)
-    for a in range(m):
-        idx[a] = int(sensor[2 + a])
-        angles[a] = sensor[2 + m + a] != 0.0
-    R = sensor[2 + 2 * m : 2 + 2 * m + m * m].copy().reshape((m, m))
+    m, idx, angles, R = unpack_sensor(sensor)
     return reset_to_measurement(x, P, z[:m].copy(), idx, R, angles)
 
 
