@@ -641,25 +641,16 @@ class NavigationFilter:
         self._fuse(name, z, t_s)
 
     def _gate_passed(self, slot: int, t_s: float) -> None:
-        """The gate-timeout watch after a fused sample (:func:`kernels.gate_timed_out`)."""
-        gate = self._gate
-        gate[slot, kernels.G_PASS_T] = t_s
-        gate[slot, kernels.G_RUN] = 0.0
+        """The gate-timeout watch after a fused sample."""
+        kernels.gate_timed_out(self._gate, slot, t_s, True, self._gate_min_run)
 
     def _gated(self, spec: SensorSpec, counters: SensorCounters, t_s: float, z: np.ndarray) -> None:
         """A sample the gate rejected: counted gated, or, when it times the sensor's gate out
-        (the readable twin of :func:`kernels.gate_timed_out`), the states it measures reset
-        to it and counted reset."""
-        gate = self._gate
-        slot = self._slot[spec.name]
-        run = gate[slot, kernels.G_RUN] + 1.0
-        timeout = gate[slot, kernels.G_TIMEOUT]
-        if not (timeout > 0.0 and run >= self._gate_min_run and t_s - gate[slot, kernels.G_PASS_T] > timeout):
-            gate[slot, kernels.G_RUN] = run
+        (:func:`kernels.gate_timed_out`, the watch the compiled cycle keeps too), the states
+        it measures reset to it and counted reset."""
+        if not kernels.gate_timed_out(self._gate, self._slot[spec.name], t_s, False, self._gate_min_run):
             counters.gated += 1
             return
-        gate[slot, kernels.G_PASS_T] = t_s
-        gate[slot, kernels.G_RUN] = 0.0
         ekf = self._ekf
         if self._compiled:
             ekf.x, ekf.P = kernels.reset_packed(ekf.x, ekf.P, self._sensor_constants[spec.name], z)
