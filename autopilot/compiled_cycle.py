@@ -379,6 +379,14 @@ class CompiledCycle:
 
         Returns (estimate, status, result): ``result`` as :func:`cycle_kernel` fills it
         (this object's buffer, valid until the next call)."""
+        status, result = self.compute(t_now, reference, law_form, armed, codec_memory, step_s)
+        return self.account(t_now, status), status, result
+
+    def compute(self, t_now: float, reference, law_form, armed: bool, codec_memory: np.ndarray, step_s: float):
+        """:meth:`run` up to the commands: the compiled call, and the filter's clock and
+        queue left as its ``advance`` leaves them. Returns (status, result); the filter's
+        counters and the estimate wait for :meth:`account`, which must follow before
+        anything reads the filter (the commands can go out in between)."""
         nav = self.navigation
         nav._newest = t_now
         horizon = max(nav._t, t_now - nav.config.fusion_delay_s)
@@ -408,8 +416,15 @@ class CompiledCycle:
         nav._q_head = int(clock[C_Q_HEAD])
         nav._q_tail = int(clock[C_Q_TAIL])
         nav._out_t = t_now
+        return status, self.result
+
+    def account(self, t_now: float, status: int):
+        """The rest of :meth:`run` after :meth:`compute`: the samples' outcomes into the
+        filter's counters, the stale flags, and the estimate at ``t_now``."""
+        nav = self.navigation
+        fused = self.fused
         counters = self._counters
-        for k in range(int(clock[C_FUSED])):
+        for k in range(int(self.clock[C_FUSED])):
             c = counters[int(fused[k, 0])]
             outcome = fused[k, 2]
             if outcome == INVALID:
@@ -427,8 +442,10 @@ class CompiledCycle:
             for slot, c in enumerate(counters):
                 c.stale = bool(stale_bits >> slot & 1)
             nav._stale_bits = stale_bits
-        estimate = nav._estimate(t_now, self.result[0:12].copy(), self._healths[status & STATUS_HEALTH_MASK])
-        return estimate, status, self.result
+        return nav._estimate(t_now, self.result[0:12].copy(), self._healths[status & STATUS_HEALTH_MASK])
 
     def capabilities(self, status: int) -> frozenset[str]:
         return self.capability_sets[(status >> STATUS_CAPS_SHIFT) & 7]
+
+    def health(self, status: int) -> Health:
+        return self._healths[status & STATUS_HEALTH_MASK]

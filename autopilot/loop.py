@@ -132,6 +132,9 @@ CYCLE_PATHS = ("compiled", "readable")
 #: builds a law: (name, axes, matched dynamics) → law
 LawFactory = Callable[[str, tuple[str, ...], MatchedDynamics], ControlLaw]
 
+#: told a period's commands as soon as they are final: (pulses (n,) µs or None, armed)
+Answer = Callable[[np.ndarray | None, bool], None]
+
 
 class Autopilot:
     """The loop for one vehicle. ``navigation`` None feeds the law the state given to
@@ -359,24 +362,34 @@ class Autopilot:
         if self.navigation is not None:
             self.navigation.push_rows(rows, n, arrived_t)
 
-    def cycle(self, t: float, *, state: VehicleState | None = None, link_t: float | None = None) -> CycleOutput:
+    def cycle(self, t: float, *, state: VehicleState | None = None, link_t: float | None = None, answer: Answer | None = None) -> CycleOutput:
         """One control period at time ``t``: estimate, failsafes, reference, law, commands.
         ``state`` is the state to fly on when there is no estimator; ``link_t`` the
         ground-station link's clock (for its heartbeat failsafe).
+
+        ``answer`` is called once per period with the commands' pulses (n,) µs (None
+        without actuators) and whether armed, as soon as they are final: on the compiled
+        path before the period's accounting (the filter's counters, the estimate and the
+        output record), so that a lockstep plant can step while it is done; on the
+        readable path at the end. What it is given is what the output carries.
 
         Where the compiled path covers the period (:meth:`compiled_cover`) it computes the
         same outputs in one compiled call; :attr:`last_path` says which path ran."""
         self.t = t
         self._apply_params()
         if self._compiled is not None:
-            done = self._compiled_cycle(t, link_t)
+            done = self._compiled_cycle(t, link_t, answer)
             if isinstance(done, CycleOutput):
                 self.last_path = "compiled"
                 return done
             self.last_path = "readable"
-            return self._readable_cycle(t, state, link_t, done)
-        self.last_path = "readable"
-        return self._readable_cycle(t, state, link_t, None)
+            out = self._readable_cycle(t, state, link_t, done)
+        else:
+            self.last_path = "readable"
+            out = self._readable_cycle(t, state, link_t, None)
+        if answer is not None:
+            answer(None if out.commands is None else out.commands.pwm_us, out.armed)
+        return out
 
     def _readable_cycle(self, t: float, state: VehicleState | None, link_t: float | None, estimate: Estimate | None) -> CycleOutput:
         """The cycle step by step; from ``estimate`` when the compiled path has advanced the
@@ -479,11 +492,12 @@ class Autopilot:
             form = self._law_forms[axes] = law.compiled_form()
         return form
 
-    def _compiled_cycle(self, t: float, link_t: float | None) -> CycleOutput | Estimate | None:
-        """The period through :mod:`autopilot.compiled_cycle`: its CycleOutput; or the new
-        estimate, when a failsafe cause is met on it or the law or the allocator refuse its
-        input (the readable path goes on from there); or None, when the compiled path does
-        not cover the period (nothing done)."""
+    def _compiled_cycle(self, t: float, link_t: float | None, answer: Answer | None = None) -> CycleOutput | Estimate | None:
+        """The period through :mod:`autopilot.compiled_cycle`: its CycleOutput, ``answer``
+        called with its commands before the accounting; or the new estimate, when a
+        failsafe cause is met on it or the law or the allocator refuse its input (the
+        readable path goes on from there, and answers); or None, when the compiled path
+        does not cover the period (nothing done)."""
         if self.compiled_cover(t, link_t) is not None:
             return None
         mode, memory = self._modes[self.mode], self._mode_memory
@@ -496,17 +510,23 @@ class Autopilot:
             self.mission_current = ahead.waypoint_index
         compiled = self._compiled
         armed = self.armed
-        estimate, status, result = compiled.run(t, ahead.reference, self._law_form(axes), armed, self._codec_memory, self.step_s)
+        status, result = compiled.compute(t, ahead.reference, self._law_form(axes), armed, self._codec_memory, self.step_s)
         self._capabilities = compiled.capabilities(status)
         caps_bits = (status >> STATUS_CAPS_SHIFT) & 7
-        if status & STATUS_REFUSED or estimate.health == Health.UNHEALTHY or self._needs_bits[self.mode] & ~caps_bits:
-            return estimate
+        if status & STATUS_REFUSED or compiled.health(status) == Health.UNHEALTHY or self._needs_bits[self.mode] & ~caps_bits:
+            return compiled.account(t, status)
+        n = compiled.n
+        pwm = result[18 + n : 18 + 2 * n].copy()
+        try:
+            if answer is not None:
+                answer(pwm, armed)
+        finally:  # the filter is left whole whatever the answer does
+            estimate = compiled.account(t, status)
         state = VehicleState(estimate.eta_ned, estimate.nu_body)
         self._state = state
-        n = compiled.n
         act = self.actuation
         forces = result[18 : 18 + n].copy()
-        commands = ThrusterCommands(forces, result[18 + n : 18 + 2 * n].copy())
+        commands = ThrusterCommands(forces, pwm)
         saturated = result[18 + 2 * n : 18 + 3 * n] != 0.0
         if armed:
             tau = result[12:18].copy()

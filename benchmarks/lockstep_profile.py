@@ -31,7 +31,7 @@ DURATION_S = 20.0
 #: the order rows are printed in, per process (stages not listed follow, by size)
 ORDER = {
     "sim": ("sensors", "plant", "encode", "send", "wait", "recv", "decode", "record", "CAN sensors", "CAN commands", "CAN telemetry"),
-    "pilot": ("loop", "housekeeping", "wait", "recv", "decode", "record", "cycle", "encode", "send", "telemetry", "ground station",
+    "pilot": ("loop", "housekeeping", "wait", "recv", "decode", "record", "cycle", "encode", "send", "accounting", "telemetry", "ground station",
               "CAN", "CAN commands"),
 }
 

@@ -162,6 +162,40 @@ def pack_pair(fast_msg, reference_msg, *, seq: int, system: int, component: int)
     return "accepted"
 
 
+def pack_wire_pair(reference_msg, *, seq: int, system: int, component: int) -> str:
+    """:func:`drivers.mavlink.fastcodec.pack_wire` on the wire-order items of a message of
+    pymavlink's class (read by its own ``ordered_fieldnames`` and ``lengths``), against that
+    message's ``pack``: the same packet, or both refusing the values; and
+    :func:`~drivers.mavlink.fastcodec.message_from_wire` gives back the same fields."""
+    from drivers.mavlink import fastcodec
+
+    layout = fastcodec.BY_NAME[reference_msg.msgname]
+    items = []
+    for name, count in zip(reference_msg.ordered_fieldnames, reference_msg.lengths):
+        value = getattr(reference_msg, name)
+        if count > 1 and isinstance(value, (list, tuple)):
+            items.extend(value)
+        else:
+            items.append(value)
+    results = []
+    for pack in (lambda mav: fastcodec.pack_wire(mav, layout, items), reference_msg.pack):
+        mav = dialect.MAVLink(None, srcSystem=system, srcComponent=component)
+        mav.seq = seq
+        try:
+            results.append(("packet", bytes(pack(mav))))
+        except (struct.error, TypeError, ValueError, OverflowError, IndexError):
+            results.append(("error", ""))  # pymavlink's error type depends on the field
+    _same("pack_wire", results[0], results[1])
+    if results[1][0] == "error":
+        return "rejected"
+    rebuilt = fastcodec.message_from_wire(layout, items)
+    a = canonical({n: getattr(rebuilt, n) for n in reference_msg.fieldnames})
+    b = canonical({n: getattr(reference_msg, n) for n in reference_msg.fieldnames})
+    if a != b:
+        raise Mismatch(f"message_from_wire: {a!r} != pymavlink {b!r}")
+    return "accepted"
+
+
 # ------------------------------------------------------------------------------------------
 # DroneCAN
 

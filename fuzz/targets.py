@@ -489,6 +489,18 @@ def _fast_pack_feed(_state, given) -> Outcome:
     return pack_pair(fast, reference, seq=seq, system=system, component=component)
 
 
+def _fast_pack_wire_feed(_state, given) -> Outcome:
+    from drivers.mavlink.fastcodec import BY_NAME
+    from fuzz.crosscheck import pack_wire_pair
+
+    name, values, seq, system, component = given
+    try:
+        reference = BY_NAME[name].cls(*values)
+    except (TypeError, ValueError):
+        return "rejected"
+    return pack_wire_pair(reference, seq=seq, system=system, component=component)
+
+
 def _raw_command_encode_input(rng, _state):
     return inputs.raw_command_values(rng), rng.randint(1, 127), rng.randint(0, 40), rng.randint(0, 31)
 
@@ -521,6 +533,7 @@ def _fast_targets() -> list[Target]:
         Target("fast.mavlink.decode_packet_unread", lambda: PairState(crosscheck.UnreadPair()), _unread_packet_input,
                lambda s, p: s.pair.decode_packet(p)),
         Target("fast.mavlink.pack", _pair_setup, _fast_pack_input, _fast_pack_feed),
+        Target("fast.mavlink.pack_wire", _pair_setup, _fast_pack_input, _fast_pack_wire_feed),
         Target("fast.dronecan.raw_command_encode", lambda: None, _raw_command_encode_input, _raw_command_encode_feed),
         Target("fast.dronecan.raw_command_decode", lambda: None, lambda rng, _s: inputs.dronecan_payload(rng, RAW),
                lambda _s, p: crosscheck.raw_command_decode(p)),

@@ -316,19 +316,51 @@ def _fast_pack(self, mav, force_mavlink1: bool = False) -> bytes:
             else:
                 args.extend(items(value))
         payload = layout.unpacker.pack(*args)
+    packet, payload, crc = _frame(mav, layout, payload)
+    self._payload = payload
+    self._header = _Header(layout.msg_id, 0, 0, len(payload), mav.seq, mav.srcSystem, mav.srcComponent)
+    self._msgbuf = bytearray(packet)
+    self._crc = crc
+    return packet
+
+
+def _frame(mav, layout: Layout, payload: bytes) -> tuple[bytes, bytes, int]:
+    """The unsigned MAVLink 2 packet of a full ``payload`` as pymavlink frames it (trailing
+    zeros dropped, one byte kept; header with the protocol object's sequence, system and
+    component; the CRC with ``crc_extra``): (packet, payload sent, CRC)."""
     stripped = payload.rstrip(b"\x00")
     plen = len(stripped) or 1  # MAVLink 2 drops trailing zeros, keeping one byte
     payload = payload[:plen]
     msg_id = layout.msg_id
-    seq, system, component = mav.seq, mav.srcSystem, mav.srcComponent
-    body = _header_struct.pack(MAGIC_V2, plen, 0, 0, seq, system, component, msg_id & 0xFFFF, msg_id >> 16) + payload
+    body = _header_struct.pack(MAGIC_V2, plen, 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, msg_id & 0xFFFF, msg_id >> 16) + payload
     crc = packet_crc(body, layout.crc_extra)
-    packet = body + _crc_struct.pack(crc)
-    self._payload = payload
-    self._header = _Header(msg_id, 0, 0, plen, seq, system, component)
-    self._msgbuf = bytearray(packet)
-    self._crc = crc
-    return packet
+    return body + _crc_struct.pack(crc), payload, crc
+
+
+def pack_wire(mav, layout: Layout, values) -> bytes | None:
+    """The packet pymavlink's ``pack`` writes for the message of ``layout`` whose fields, in
+    wire order with arrays spread (the items its ``unpacker`` takes), are ``values``,
+    without building the message; None when pymavlink's own ``pack`` must write it
+    (signing, MAVLink 1): build it with :func:`message_from_wire` then."""
+    if mav.signing.sign_outgoing or not _WIRE_V2:
+        return None
+    return _frame(mav, layout, layout.unpacker.pack(*values))[0]
+
+
+def message_from_wire(layout: Layout, values):
+    """The message (its fast class) whose wire-order items are ``values``."""
+    kwargs = {}
+    i = 0
+    for name, count in layout.wire:
+        if count == 1 or name in layout.chars:
+            kwargs[name] = values[i]
+            i += 1
+        else:
+            kwargs[name] = list(values[i : i + count])
+            i += count
+    if i != len(values):
+        raise ValueError(f"{layout.name} has {i} wire items, got {len(values)}")
+    return FAST_CLASSES[layout.name](**kwargs)
 
 
 #: name → a subclass of the dialect's class whose ``pack`` is the fast encoder
@@ -345,5 +377,5 @@ def fast_message(name: str, *args, **kwargs):
 
 __all__ = [
     "BY_NAME", "FAST_CLASSES", "HOT_MESSAGES", "LAYOUTS", "Layout", "MAX_FRAMES", "PrefixDecoder", "decode_packet", "fast_message",
-    "packet_crc", "scan_frames", "warm_up", "x25_crc",
+    "message_from_wire", "pack_wire", "packet_crc", "scan_frames", "warm_up", "x25_crc",
 ]  # fmt: skip

@@ -32,7 +32,7 @@ import numpy as np
 
 from autopilot.errors import ConfigError
 from autopilot.estimation.samples import DvlSample, GpsSample, GyroSample, ImuSample, PressureSample, UsblSample
-from drivers.mavlink.fastcodec import FAST_CLASSES
+from drivers.mavlink.fastcodec import BY_NAME, FAST_CLASSES, message_from_wire
 from drivers.mavlink.protocol import dialect
 
 # the dialect's message classes with the fast pack (drivers.mavlink.fastcodec): the same
@@ -42,6 +42,8 @@ _VISION_POSITION_DELTA = FAST_CLASSES["VISION_POSITION_DELTA"]
 _VISION_POSITION_ESTIMATE = FAST_CLASSES["VISION_POSITION_ESTIMATE"]
 _HIL_GPS = FAST_CLASSES["HIL_GPS"]
 _HIL_ACTUATOR_CONTROLS = FAST_CLASSES["HIL_ACTUATOR_CONTROLS"]
+#: HIL_ACTUATOR_CONTROLS's wire layout, for :meth:`ActuatorChannels.wire`
+ACTUATOR_LAYOUT = BY_NAME["HIL_ACTUATOR_CONTROLS"]
 
 # HIL_SENSOR fields_updated bits (MAVLink common.xml, HIL_SENSOR_UPDATED_FLAGS)
 ACCEL_BITS = 0b111
@@ -336,8 +338,13 @@ class ActuatorChannels:
 
     def message(self, t_s: float, pwm_us: np.ndarray, *, armed: bool, lockstep: bool = True):
         """HIL_ACTUATOR_CONTROLS at ``t_s`` for the thrusters' PWM µs (n,)."""
+        return message_from_wire(ACTUATOR_LAYOUT, self.wire(t_s, pwm_us, armed=armed, lockstep=lockstep))
+
+    def wire(self, t_s: float, pwm_us: np.ndarray, *, armed: bool, lockstep: bool = True) -> list:
+        """:meth:`message`'s fields as its wire-order items (time_usec, flags, the 16
+        controls, mode), for a link's ``send_wire``."""
         mode = dialect.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
-        return _HIL_ACTUATOR_CONTROLS(usec(t_s), self.controls(pwm_us), mode, LOCKSTEP_FLAG if lockstep else 0)
+        return [usec(t_s), LOCKSTEP_FLAG if lockstep else 0, *self.controls(pwm_us), mode]
 
 
 def hil_actuator_controls(t_s: float, controls_norm: np.ndarray, *, armed: bool, lockstep: bool = True):

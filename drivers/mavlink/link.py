@@ -31,6 +31,7 @@ from pathlib import Path
 from autopilot.counters import Counters
 from autopilot.errors import AuvbridgeError
 from autopilot.registry import Registry
+from drivers.mavlink import fastcodec
 from drivers.mavlink.parser import DatagramParser
 from drivers.mavlink.protocol import dialect
 from drivers.mavlink.tlog import TlogWriter
@@ -245,6 +246,19 @@ class UdpLink:
     def send(self, msg) -> bytes | None:
         """Pack and send ``msg`` (a :data:`dialect` message); returns the packet or None."""
         packet = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        if self.peer is None:
+            self.counters.no_peer += 1
+            return None
+        return self.send_bytes(packet)
+
+    def send_wire(self, layout, values) -> bytes | None:
+        """Send the hot message of ``layout`` (:mod:`~drivers.mavlink.fastcodec`) whose
+        wire-order items are ``values``, packed without building it (built and packed by
+        pymavlink when the link signs); as :meth:`send`."""
+        packet = fastcodec.pack_wire(self.mav, layout, values)
+        if packet is None:
+            return self.send(fastcodec.message_from_wire(layout, values))
         self.mav.seq = (self.mav.seq + 1) % 256
         if self.peer is None:
             self.counters.no_peer += 1

@@ -15,6 +15,7 @@ from __future__ import annotations
 from typing import Protocol, runtime_checkable
 
 from drivers.can.bus import CanCounters, CanFrame
+from drivers.mavlink import fastcodec
 from drivers.mavlink.link import LinkCounters
 from drivers.mavlink.parser import DatagramParser
 from drivers.mavlink.protocol import dialect
@@ -59,6 +60,14 @@ class OfflineLink:
 
     def send(self, msg) -> bytes:
         packet = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        return self.send_bytes(packet)
+
+    def send_wire(self, layout, values) -> bytes:
+        """As :meth:`drivers.mavlink.link.UdpLink.send_wire`."""
+        packet = fastcodec.pack_wire(self.mav, layout, values)
+        if packet is None:
+            return self.send(fastcodec.message_from_wire(layout, values))
         self.mav.seq = (self.mav.seq + 1) % 256
         return self.send_bytes(packet)
 

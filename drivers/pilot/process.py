@@ -39,7 +39,7 @@ from autopilot.loop import Autopilot, Event, Mode
 from autopilot.timebase import usec
 from drivers.mavlink.frames import FrameDecoder
 from drivers.mavlink.gcs import GroundStationServer
-from drivers.mavlink.hil import ActuatorChannels, Origin, hil_actuator_controls
+from drivers.mavlink.hil import ACTUATOR_LAYOUT, ActuatorChannels, Origin, hil_actuator_controls
 from drivers.mavlink.link import SpinPolicy, StepProfile, UdpLink
 from drivers.mavlink.protocol import SIM_SYSTEM_ID, VEHICLE_SYSTEM_ID, dialect
 from drivers.mavlink.tlog import TlogWriter
@@ -278,6 +278,19 @@ class Pilot:
         self._said("hil", packet)
         return packet
 
+    #: the commands go out before the period's accounting (``Autopilot.cycle``'s ``answer``);
+    #: False: after the whole cycle, with ``autopilot.last`` this period's output
+    answer_first = True
+
+    def _send_actuators(self, tick: float, pwm_us: np.ndarray | None, armed: bool) -> bytes | None:
+        """HIL_ACTUATOR_CONTROLS answering the frame at ``tick``: the thrusters' pulses on
+        their channels (none without actuators). The packet sent, or None."""
+        if pwm_us is None:
+            return self._send_hil(hil_actuator_controls(tick, np.zeros(0), armed=armed, lockstep=True))
+        packet = self.hil.send_wire(ACTUATOR_LAYOUT, self.hil_channels.wire(tick, pwm_us, armed=armed, lockstep=True))
+        self._said("hil", packet)
+        return packet
+
     def _send_gcs(self, messages) -> None:
         if self.gcs is None:
             return
@@ -357,19 +370,24 @@ class Pilot:
         self._t_control = tick
         self.server.check_timeouts(tick if self.lockstep else now)
         self._last_frame_at = now
-        out = self.autopilot.cycle(tick, link_t=tick if self.lockstep else now)
-        if prof is not None:
-            prof.lap("cycle")
-        if self.can_thrusters:  # thrusters on CAN: the HIL message then only closes the step
-            self.esc.command(self.cycles, self.raw_units.raw(out.commands.pwm_us))
+
+        def answer(pwm_us, armed: bool) -> None:
+            """The commands out as soon as they are final: the plant steps while the
+            period's accounting is done."""
             if prof is not None:
-                prof.lap("CAN commands")
-        if out.commands is not None:
-            actuators = self.hil_channels.message(tick, out.commands.pwm_us, armed=out.armed, lockstep=True)
-        else:
-            actuators = hil_actuator_controls(tick, np.zeros(0), armed=out.armed, lockstep=True)
-        self._last_actuator = self._send_hil(actuators)
-        self.cycle_s.append(self.clock.perf() - started)
+                prof.lap("cycle")
+            if self.can_thrusters:  # thrusters on CAN: the HIL message then only closes the step
+                self.esc.command(self.cycles, self.raw_units.raw(pwm_us))
+                if prof is not None:
+                    prof.lap("CAN commands")
+            self._last_actuator = self._send_actuators(tick, pwm_us, armed)
+            self.cycle_s.append(self.clock.perf() - started)
+
+        out = self.autopilot.cycle(tick, link_t=tick if self.lockstep else now, answer=answer if self.answer_first else None)
+        if not self.answer_first:
+            answer(None if out.commands is None else out.commands.pwm_us, out.armed)
+        if prof is not None:
+            prof.lap("accounting")  # the cycle's rest, after its answer
         self._tell_listeners()  # the plant steps meanwhile
         self.cycles += 1
         if self.keep_record:

@@ -76,13 +76,16 @@ class SwarmPilot(Pilot):
                 self.autopilot.announce(severity, text)
         return super().on_hil_message(msg, now)
 
-    def _send_hil(self, msg):
-        if msg.get_type() == "HIL_ACTUATOR_CONTROLS" and self._t_control >= self._report_due - 1e-9:
+    #: the position report carries this period's estimate and goes out before the commands
+    answer_first = False
+
+    def _send_actuators(self, tick: float, pwm_us, armed: bool):
+        if self._t_control >= self._report_due - 1e-9:
             last = self.autopilot.last
             if last is not None and last.estimate is not None:
                 self._report_due = self._t_control + self.report_period_s
-                super()._send_hil(position_report(last.t, last.estimate.eta_ned, last.estimate.nu_body, self.origin))
-        return super()._send_hil(msg)
+                self._send_hil(position_report(last.t, last.estimate.eta_ned, last.estimate.nu_body, self.origin))
+        return super()._send_actuators(tick, pwm_us, armed)
 
     def counters(self) -> dict[str, dict[str, int]]:
         out = super().counters()

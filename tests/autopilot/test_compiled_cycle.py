@@ -7,7 +7,9 @@ must be the same bit for bit, which is what the golden replays need as well: the
 flies the compiled path everywhere. The flights: a whole seed path 1 run through six T200
 on the EKF, the whole BlueROV2 Heavy survey mission, PD on the Heavy's path 1 (the priority
 allocator saturating), a 400 Hz flight, and flights that leave the compiled path's cover
-(a failsafe, a mode without a law, a law with memory) and come back.
+(a failsafe, a mode without a law, a law with memory) and come back. On both paths the cycle's ``answer`` is told the
+commands once per period, and they are the output's; the compiled path tells it before the
+period's output is made (before the filter's accounting), the readable one after.
 """
 
 from __future__ import annotations
@@ -77,7 +79,17 @@ def side_by_side(scenario, law: str, *, keep=lambda sample, t: True, before_cycl
             if before_cycle is not None:
                 before_cycle(k, now, autopilot)
             autopilot.push(samples, now)
-            outs.append(autopilot.cycle(now))
+            answers = []
+            before = autopilot.last
+
+            def answer(pwm_us, armed, autopilot=autopilot, answers=answers, before=before):
+                answers.append((None if pwm_us is None else pwm_us.copy(), armed, autopilot.last is before))
+
+            outs.append(autopilot.cycle(now, answer=answer))
+            assert len(answers) == 1, f"answered {len(answers)} times at t = {now:.4f} s"
+            # the compiled path answers before the period's output is made
+            assert answers[0][2] == (autopilot.last_path == "compiled"), f"at t = {now:.4f} s on the {autopilot.last_path} path"
+            assert np.array_equal(answers[0][0], outs[-1].commands.pwm_us, equal_nan=True) and answers[0][1] == outs[-1].armed
         assert readable.last_path == "readable"
         paths.append(compiled.last_path)
         saturated += int(outs[1].saturated.any())
