@@ -155,19 +155,19 @@ class Simulator:
             samples = [s for s in samples if not self.can_sensors.takes(s)]
             if prof is not None:
                 prof.lap("CAN sensors")
-        k = self.k
-        self.t[k], self.eta[k], self.nu[k] = t, v.eta_ned, v.nu_body
-        if prof is not None:
-            prof.lap("record")
         accel = None
         if self.counters.frames % self.truth_every == 0:  # only a frame with the truth message carries it
             accel = specific_force_body(v.eta_ned, v.nu_body, v.nu_dot_body, self._origin)  # at the origin
             if prof is not None:
                 prof.lap("sensors")
-        messages = self.encoder.encode(t, samples, v.eta_ned, v.nu_body, accel)
+        frame = self.encoder.encode_fields(t, samples, v.eta_ned, v.nu_body, accel)
         if prof is not None:
             prof.lap("encode")
-        datagram = self.link.send_many(messages)
+        datagram = self.link.send_many_fields(frame)
+        k = self.k  # the truth recorded while the autopilot works on the frame
+        self.t[k], self.eta[k], self.nu[k] = t, v.eta_ned, v.nu_body
+        if prof is not None:
+            prof.lap("record")
         self.counters.frames += 1
         return usec(t), datagram
 

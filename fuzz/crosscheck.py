@@ -165,8 +165,8 @@ def pack_pair(fast_msg, reference_msg, *, seq: int, system: int, component: int)
 def pack_wire_pair(reference_msg, *, seq: int, system: int, component: int) -> str:
     """:func:`drivers.mavlink.fastcodec.pack_wire` on the wire-order items of a message of
     pymavlink's class (read by its own ``ordered_fieldnames`` and ``lengths``), against that
-    message's ``pack``: the same packet, or both refusing the values; and
-    :func:`~drivers.mavlink.fastcodec.message_from_wire` gives back the same fields."""
+    message's ``pack``: the same packet, or both refusing the values; and the layout's
+    ``wire_from_fields`` puts the message's fields in that wire order."""
     from drivers.mavlink import fastcodec
 
     layout = fastcodec.BY_NAME[reference_msg.msgname]
@@ -174,7 +174,7 @@ def pack_wire_pair(reference_msg, *, seq: int, system: int, component: int) -> s
     for name, count in zip(reference_msg.ordered_fieldnames, reference_msg.lengths):
         value = getattr(reference_msg, name)
         if count > 1 and isinstance(value, (list, tuple)):
-            items.extend(value)
+            items.extend(value[:count])
         else:
             items.append(value)
     results = []
@@ -188,11 +188,9 @@ def pack_wire_pair(reference_msg, *, seq: int, system: int, component: int) -> s
     _same("pack_wire", results[0], results[1])
     if results[1][0] == "error":
         return "rejected"
-    rebuilt = fastcodec.message_from_wire(layout, items)
-    a = canonical({n: getattr(rebuilt, n) for n in reference_msg.fieldnames})
-    b = canonical({n: getattr(reference_msg, n) for n in reference_msg.fieldnames})
-    if a != b:
-        raise Mismatch(f"message_from_wire: {a!r} != pymavlink {b!r}")
+    spread = layout.wire_from_fields([getattr(reference_msg, n) for n in reference_msg.fieldnames])
+    if canonical(spread) != canonical(items):
+        raise Mismatch(f"wire_from_fields: {spread!r} != pymavlink's wire order {items!r}")
     return "accepted"
 
 

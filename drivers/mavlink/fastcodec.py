@@ -175,6 +175,7 @@ class Layout:
     pick: Callable | None  # for a plain message not in wire order: the items in field order
     wire_values: Callable  # message → its field values in wire order (a tuple)
     wire_items: tuple  # per wire field: None (one value), or value → its items, indexed as pymavlink's pack indexes them
+    wire_plan: tuple[tuple[int, int], ...]  # per wire field: (its index in fieldnames, items: 1, or the array's length)
 
     @classmethod
     def of(cls, msg_class) -> "Layout":
@@ -192,7 +193,19 @@ class Layout:
         pick = None if not plain or starts == list(range(len(starts))) else operator.itemgetter(*starts)
         return cls(msg_class, msg_class.msgname, int(msg_class.id), int(msg_class.crc_extra), msg_class.unpacker.size, msg_class.unpacker,
                    tuple(msg_class.fieldnames), tuple(fields), wire, chars, plain, pick, _getter(msg_class.ordered_fieldnames),
-                   tuple(None if n == 1 or name in chars else operator.itemgetter(*range(n)) for name, n in wire))
+                   tuple(None if n == 1 or name in chars else operator.itemgetter(*range(n)) for name, n in wire),
+                   tuple((list(msg_class.fieldnames).index(name), 1 if name in chars else n) for name, n in wire))
+
+    def wire_from_fields(self, fields) -> list:
+        """The wire-order items (arrays spread) of the field values ``fields``, given in
+        ``fieldnames`` order as the message's constructor takes them."""
+        out = []
+        for j, count in self.wire_plan:
+            if count == 1:
+                out.append(fields[j])
+            else:
+                out.extend(fields[j][:count])
+        return out
 
     def values(self, unpacked: tuple):
         """The unpacked wire tuple → field values in ``fieldnames`` order, as pymavlink's
@@ -341,26 +354,18 @@ def pack_wire(mav, layout: Layout, values) -> bytes | None:
     """The packet pymavlink's ``pack`` writes for the message of ``layout`` whose fields, in
     wire order with arrays spread (the items its ``unpacker`` takes), are ``values``,
     without building the message; None when pymavlink's own ``pack`` must write it
-    (signing, MAVLink 1): build it with :func:`message_from_wire` then."""
+    (signing, MAVLink 1)."""
     if mav.signing.sign_outgoing or not _WIRE_V2:
         return None
     return _frame(mav, layout, layout.unpacker.pack(*values))[0]
 
 
-def message_from_wire(layout: Layout, values):
-    """The message (its fast class) whose wire-order items are ``values``."""
-    kwargs = {}
-    i = 0
-    for name, count in layout.wire:
-        if count == 1 or name in layout.chars:
-            kwargs[name] = values[i]
-            i += 1
-        else:
-            kwargs[name] = list(values[i : i + count])
-            i += count
-    if i != len(values):
-        raise ValueError(f"{layout.name} has {i} wire items, got {len(values)}")
-    return FAST_CLASSES[layout.name](**kwargs)
+def pack_fields(mav, layout: Layout, fields) -> bytes:
+    """The packet of the message of ``layout`` with the field values ``fields`` (in its
+    constructor's order), as pymavlink packs it: :func:`pack_wire` without building the
+    message, or the message built and packed by pymavlink when it signs."""
+    packet = pack_wire(mav, layout, layout.wire_from_fields(fields))
+    return FAST_CLASSES[layout.name](*fields).pack(mav) if packet is None else packet
 
 
 #: name → a subclass of the dialect's class whose ``pack`` is the fast encoder
@@ -377,5 +382,5 @@ def fast_message(name: str, *args, **kwargs):
 
 __all__ = [
     "BY_NAME", "FAST_CLASSES", "HOT_MESSAGES", "LAYOUTS", "Layout", "MAX_FRAMES", "PrefixDecoder", "decode_packet", "fast_message",
-    "message_from_wire", "pack_wire", "packet_crc", "scan_frames", "warm_up", "x25_crc",
+    "pack_fields", "pack_wire", "packet_crc", "scan_frames", "warm_up", "x25_crc",
 ]  # fmt: skip

@@ -45,7 +45,7 @@ from autopilot.estimation.samples import (
 from autopilot.model.constants import GRAVITY
 from autopilot.model.kinematics import Rzyx
 from drivers.mavlink import hil
-from drivers.mavlink.fastcodec import FAST_CLASSES
+from drivers.mavlink.fastcodec import BY_NAME, FAST_CLASSES
 from drivers.mavlink.hil import Origin
 from drivers.mavlink.protocol import dialect
 
@@ -54,8 +54,9 @@ from drivers.mavlink.protocol import dialect
 EARTH_FIELD_NED_GAUSS = np.array([0.14, 0.01, 0.50])
 AHRS_COMPONENT = dialect.MAV_COMP_ID_IMU
 # the dialect's classes with the fast pack (drivers.mavlink.fastcodec): the same packets
-_ATTITUDE = FAST_CLASSES["ATTITUDE"]
 _HIL_STATE_QUATERNION = FAST_CLASSES["HIL_STATE_QUATERNION"]
+ATTITUDE_LAYOUT = BY_NAME["ATTITUDE"]
+TRUTH_LAYOUT = BY_NAME["HIL_STATE_QUATERNION"]
 
 
 def _quaternion(phi: float, theta: float, psi: float) -> list[float]:
@@ -68,6 +69,13 @@ def _quaternion(phi: float, theta: float, psi: float) -> list[float]:
 def hil_state_quaternion(t_s: float, eta_ned: np.ndarray, nu_body: np.ndarray, origin: Origin, specific_force_body: np.ndarray | None = None):
     """The truth as ``HIL_STATE_QUATERNION``: velocities in NED cm/s, position about
     ``origin``, and ``specific_force_body`` (3,) m/s² (the accelerometer at the origin) in mG."""
+    return _HIL_STATE_QUATERNION(*hil_state_quaternion_fields(t_s, eta_ned, nu_body, origin, specific_force_body))
+
+
+def hil_state_quaternion_fields(
+    t_s: float, eta_ned: np.ndarray, nu_body: np.ndarray, origin: Origin, specific_force_body: np.ndarray | None = None
+) -> tuple:
+    """:func:`hil_state_quaternion`'s field values, in its constructor order."""
     phi, theta, psi = (float(v) for v in eta_ned[3:6])
     v_ned = Rzyx(phi, theta, psi) @ np.asarray(nu_body[0:3], dtype=np.float64)
     lat, lon = origin.to_global(float(eta_ned[0]), float(eta_ned[1]))
@@ -76,7 +84,7 @@ def hil_state_quaternion(t_s: float, eta_ned: np.ndarray, nu_body: np.ndarray, o
     def int16(v: float) -> int:
         return int(max(-32768, min(32767, round(v))))
 
-    return _HIL_STATE_QUATERNION(
+    return (
         hil.usec(t_s),
         _quaternion(phi, theta, psi),
         float(nu_body[3]),
@@ -169,14 +177,21 @@ class FrameEncoder:
         angle = nu[3:6] * dt if self._dvl_last is None else body_pose_delta(last_eta, eta)[0]
         self._dvl_last = (t_usec, eta)
         displacement = hil.rotation_matrix(-0.5 * angle) @ (np.asarray(sample.velocity_body, dtype=np.float64) * dt)
-        return hil.vision_position_delta_message(t_usec / 1e6, dt, angle, displacement, valid=sample.valid)
+        return hil.vision_position_delta_fields(t_usec / 1e6, dt, angle, displacement, valid=sample.valid)
 
     def encode(
         self, t_s: float, samples: list[Sample], eta_ned: np.ndarray, nu_body: np.ndarray, specific_force_body: np.ndarray | None = None
     ) -> list:
         """The frame at ``t_s``: ``samples`` delivered now, the truth now (``eta_ned``,
         ``nu_body`` (6,)), and ``specific_force_body`` (3,) m/s² at the body origin now (for
-        HIL_STATE_QUATERNION's accelerations; None sends 0)."""
+        HIL_STATE_QUATERNION's accelerations; None sends 0). Its messages, in order."""
+        return [FAST_CLASSES[layout.name](*fields) for layout, fields in self.encode_fields(t_s, samples, eta_ned, nu_body, specific_force_body)]
+
+    def encode_fields(
+        self, t_s: float, samples: list[Sample], eta_ned: np.ndarray, nu_body: np.ndarray, specific_force_body: np.ndarray | None = None
+    ) -> list[tuple]:
+        """:meth:`encode`'s frame as (layout, field values) pairs, for a link's
+        ``send_many_fields`` (which packs them without building the messages)."""
         self._remember(t_s, eta_ned, nu_body)
         out = []
         pressure = gyro = accel = None
@@ -194,24 +209,24 @@ class FrameEncoder:
                     raise FrameError("HIL_SENSOR has one accelerometer; two IMU samples arrived in one step")
                 accel = sample.specific_force_body
             elif isinstance(sample, DvlSample):
-                out.append(self._dvl(sample))
+                out.append((hil.DELTA_LAYOUT, self._dvl(sample)))
             elif isinstance(sample, UsblSample):
-                out.append(hil.vision_position_estimate(sample))
+                out.append((hil.ESTIMATE_LAYOUT, hil.vision_position_estimate_fields(sample)))
             elif isinstance(sample, GpsSample):
-                out.append(hil.hil_gps(sample, self.origin))
+                out.append((hil.GPS_LAYOUT, hil.hil_gps_fields(sample, self.origin)))
             elif isinstance(sample, AttitudeSample):
-                phi, theta, psi = (float(v) for v in sample.rpy_rad)
-                p, q, r = (float(v) for v in self.truth_at(sample.t)[1][3:6])
+                phi, theta, psi = np.asarray(sample.rpy_rad, dtype=np.float64).tolist()
+                p, q, r = self.truth_at(sample.t)[1][3:6].tolist()
                 # sent as the AHRS's component (MAV_COMP_ID_IMU) by the simulator's link
-                out.append(_ATTITUDE(int(round(sample.t * 1e3)), phi, theta, psi, p, q, r))
+                out.append((ATTITUDE_LAYOUT, (int(round(sample.t * 1e3)), phi, theta, psi, p, q, r)))
             else:
                 raise FrameError(f"no HIL message for {type(sample).__name__}")
         if self._frames % self.truth_every == 0:
-            out.append(hil_state_quaternion(t_s, eta_ned, nu_body, self.origin, specific_force_body))
+            out.append((TRUTH_LAYOUT, hil_state_quaternion_fields(t_s, eta_ned, nu_body, self.origin, specific_force_body)))
         self._frames += 1
-        phi, theta, psi = (float(v) for v in eta_ned[3:6])
+        phi, theta, psi = np.asarray(eta_ned[3:6], dtype=np.float64).tolist()
         mag = Rzyx(phi, theta, psi).T @ EARTH_FIELD_NED_GAUSS
-        out.append(hil.hil_sensor(t_s, specific_force_body=accel, rates_body=gyro, mag_body_gauss=mag, pressure_pa=pressure))
+        out.append((hil.SENSOR_LAYOUT, hil.hil_sensor_fields(t_s, specific_force_body=accel, rates_body=gyro, mag_body_gauss=mag, pressure_pa=pressure)))
         return out
 
 

@@ -32,7 +32,7 @@ import numpy as np
 
 from autopilot.errors import ConfigError
 from autopilot.estimation.samples import DvlSample, GpsSample, GyroSample, ImuSample, PressureSample, UsblSample
-from drivers.mavlink.fastcodec import BY_NAME, FAST_CLASSES, message_from_wire
+from drivers.mavlink.fastcodec import BY_NAME, FAST_CLASSES
 from drivers.mavlink.protocol import dialect
 
 # the dialect's message classes with the fast pack (drivers.mavlink.fastcodec): the same
@@ -42,8 +42,12 @@ _VISION_POSITION_DELTA = FAST_CLASSES["VISION_POSITION_DELTA"]
 _VISION_POSITION_ESTIMATE = FAST_CLASSES["VISION_POSITION_ESTIMATE"]
 _HIL_GPS = FAST_CLASSES["HIL_GPS"]
 _HIL_ACTUATOR_CONTROLS = FAST_CLASSES["HIL_ACTUATOR_CONTROLS"]
-#: HIL_ACTUATOR_CONTROLS's wire layout, for :meth:`ActuatorChannels.wire`
+#: the hot messages' layouts, for the ``*_fields`` builders and a link's ``send_fields``
 ACTUATOR_LAYOUT = BY_NAME["HIL_ACTUATOR_CONTROLS"]
+SENSOR_LAYOUT = BY_NAME["HIL_SENSOR"]
+DELTA_LAYOUT = BY_NAME["VISION_POSITION_DELTA"]
+ESTIMATE_LAYOUT = BY_NAME["VISION_POSITION_ESTIMATE"]
+GPS_LAYOUT = BY_NAME["HIL_GPS"]
 
 # HIL_SENSOR fields_updated bits (MAVLink common.xml, HIL_SENSOR_UPDATED_FLAGS)
 ACCEL_BITS = 0b111
@@ -70,7 +74,13 @@ def seconds(t_usec: int) -> float:
 # HIL_SENSOR
 
 
-def hil_sensor(
+def hil_sensor(t_s: float, **fresh):
+    """A HIL_SENSOR message with the given fields marked fresh (the others are zero);
+    the keywords are :func:`hil_sensor_fields`'s."""
+    return _HIL_SENSOR(*hil_sensor_fields(t_s, **fresh))
+
+
+def hil_sensor_fields(
     t_s: float,
     *,
     specific_force_body: np.ndarray | None = None,
@@ -78,8 +88,8 @@ def hil_sensor(
     mag_body_gauss: np.ndarray | None = None,
     pressure_pa: float | None = None,
     temperature_c: float | None = None,
-):
-    """A HIL_SENSOR message with the given fields marked fresh (the others are zero)."""
+) -> tuple:
+    """:func:`hil_sensor`'s field values, in the message's constructor order."""
     fields = 0
     acc = np.zeros(3) if specific_force_body is None else np.asarray(specific_force_body, dtype=np.float64)
     gyro = np.zeros(3) if rates_body is None else np.asarray(rates_body, dtype=np.float64)
@@ -89,11 +99,11 @@ def hil_sensor(
     fields |= MAG_BITS if mag_body_gauss is not None else 0
     fields |= ABS_PRESSURE_BIT if pressure_pa is not None else 0
     fields |= TEMPERATURE_BIT if temperature_c is not None else 0
-    return _HIL_SENSOR(
+    return (
         usec(t_s),
-        *acc,
-        *gyro,
-        *mag,
+        *acc.tolist(),
+        *gyro.tolist(),
+        *mag.tolist(),
         (pressure_pa or 0.0) / 100.0,
         0.0,
         0.0,
@@ -182,11 +192,16 @@ def vision_position_delta_message(
     ``time_delta_s`` since the last report, ``angle_delta_rad`` (3,) the rotation vector
     from the previous body frame to the current, ``position_delta_m`` (3,) the change in
     position rotated to the current body frame; no bottom lock → confidence 0."""
+    return _VISION_POSITION_DELTA(*vision_position_delta_fields(t_s, time_delta_s, angle_delta_rad, position_delta_m, valid=valid))
+
+
+def vision_position_delta_fields(
+    t_s: float, time_delta_s: float, angle_delta_rad: np.ndarray, position_delta_m: np.ndarray, *, valid: bool = True
+) -> tuple:
+    """:func:`vision_position_delta_message`'s field values, in its constructor order."""
     if not time_delta_s > 0.0:
         raise ValueError(f"time_delta_s must be > 0, got {time_delta_s!r}")
-    return _VISION_POSITION_DELTA(
-        usec(t_s), usec(time_delta_s), [float(v) for v in angle_delta_rad], [float(v) for v in position_delta_m], 100.0 if valid else 0.0
-    )
+    return usec(t_s), usec(time_delta_s), [float(v) for v in angle_delta_rad], [float(v) for v in position_delta_m], 100.0 if valid else 0.0
 
 
 def dvl_from_vision_position_delta(msg, *, sensor: str = "dvl") -> DvlSample | None:
@@ -208,13 +223,18 @@ def dvl_from_vision_position_delta(msg, *, sensor: str = "dvl") -> DvlSample | N
 def vision_position_estimate(sample: UsblSample, sigma_m: np.ndarray | None = None):
     """A USBL fix in local NED; attitude NaN; the position variances in the covariance's
     upper triangle (x, y, z diagonal entries 0, 6, 11) when ``sigma_m`` is given (else NaN)."""
+    return _VISION_POSITION_ESTIMATE(*vision_position_estimate_fields(sample, sigma_m))
+
+
+def vision_position_estimate_fields(sample: UsblSample, sigma_m: np.ndarray | None = None) -> tuple:
+    """:func:`vision_position_estimate`'s field values, in its constructor order."""
     covariance = [math.nan] * 21
     if sigma_m is not None:
         var = np.asarray(sigma_m, dtype=np.float64) ** 2
         covariance = [0.0] * 21
         covariance[0], covariance[6], covariance[11] = var
     x, y, z = (float(v) for v in sample.position_ned)
-    return _VISION_POSITION_ESTIMATE(usec(sample.t), x, y, z, math.nan, math.nan, math.nan, covariance, 0)
+    return usec(sample.t), x, y, z, math.nan, math.nan, math.nan, covariance, 0
 
 
 def usbl_from_vision_position_estimate(msg, *, sensor: str = "usbl") -> UsblSample:
@@ -245,8 +265,14 @@ class Origin:
 
 
 def hil_gps(sample: GpsSample, origin: Origin, *, eph_m: float = 2.5, satellites: int = 10):
+    """A surface fix as HIL_GPS: 3D fix at ``origin``'s altitude, no velocity or course."""
+    return _HIL_GPS(*hil_gps_fields(sample, origin, eph_m=eph_m, satellites=satellites))
+
+
+def hil_gps_fields(sample: GpsSample, origin: Origin, *, eph_m: float = 2.5, satellites: int = 10) -> tuple:
+    """:func:`hil_gps`'s field values, in its constructor order."""
     lat, lon = origin.to_global(*sample.north_east)
-    return _HIL_GPS(
+    return (
         usec(sample.t),
         3,  # 3D fix
         int(round(lat * 1e7)),
@@ -338,13 +364,13 @@ class ActuatorChannels:
 
     def message(self, t_s: float, pwm_us: np.ndarray, *, armed: bool, lockstep: bool = True):
         """HIL_ACTUATOR_CONTROLS at ``t_s`` for the thrusters' PWM µs (n,)."""
-        return message_from_wire(ACTUATOR_LAYOUT, self.wire(t_s, pwm_us, armed=armed, lockstep=lockstep))
+        return _HIL_ACTUATOR_CONTROLS(*self.fields(t_s, pwm_us, armed=armed, lockstep=lockstep))
 
-    def wire(self, t_s: float, pwm_us: np.ndarray, *, armed: bool, lockstep: bool = True) -> list:
-        """:meth:`message`'s fields as its wire-order items (time_usec, flags, the 16
-        controls, mode), for a link's ``send_wire``."""
+    def fields(self, t_s: float, pwm_us: np.ndarray, *, armed: bool, lockstep: bool = True) -> tuple:
+        """:meth:`message`'s field values, in its constructor's order (for a link's
+        ``send_fields``, which packs them without building the message)."""
         mode = dialect.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
-        return [usec(t_s), LOCKSTEP_FLAG if lockstep else 0, *self.controls(pwm_us), mode]
+        return usec(t_s), self.controls(pwm_us), mode, LOCKSTEP_FLAG if lockstep else 0
 
 
 def hil_actuator_controls(t_s: float, controls_norm: np.ndarray, *, armed: bool, lockstep: bool = True):

@@ -252,13 +252,11 @@ class UdpLink:
             return None
         return self.send_bytes(packet)
 
-    def send_wire(self, layout, values) -> bytes | None:
-        """Send the hot message of ``layout`` (:mod:`~drivers.mavlink.fastcodec`) whose
-        wire-order items are ``values``, packed without building it (built and packed by
-        pymavlink when the link signs); as :meth:`send`."""
-        packet = fastcodec.pack_wire(self.mav, layout, values)
-        if packet is None:
-            return self.send(fastcodec.message_from_wire(layout, values))
+    def send_fields(self, layout, fields) -> bytes | None:
+        """Send the hot message of ``layout`` (:mod:`~drivers.mavlink.fastcodec`) with the
+        field values ``fields`` (its constructor's order), packed without building it
+        (:func:`~drivers.mavlink.fastcodec.pack_fields`); as :meth:`send`."""
+        packet = fastcodec.pack_fields(self.mav, layout, fields)
         self.mav.seq = (self.mav.seq + 1) % 256
         if self.peer is None:
             self.counters.no_peer += 1
@@ -268,12 +266,26 @@ class UdpLink:
     def send_many(self, messages) -> bytes | None:
         """Pack ``messages`` into one datagram (MAVLink over UDP may carry several packets
         in one; a lockstep frame then arrives whole and in order)."""
-        prof = self.profile
         mav = self.mav
         packets = []
         for msg in messages:
             packets.append(msg.pack(mav))
             mav.seq = (mav.seq + 1) % 256
+        return self._send_packets(packets)
+
+    def send_many_fields(self, frame) -> bytes | None:
+        """:meth:`send_many` for messages given as (layout, field values) pairs (a
+        :class:`~drivers.mavlink.frames.FrameEncoder`'s ``encode_fields``), packed without
+        building them (:func:`~drivers.mavlink.fastcodec.pack_fields`)."""
+        mav = self.mav
+        packets = []
+        for layout, fields in frame:
+            packets.append(fastcodec.pack_fields(mav, layout, fields))
+            mav.seq = (mav.seq + 1) % 256
+        return self._send_packets(packets)
+
+    def _send_packets(self, packets: list) -> bytes | None:
+        prof = self.profile
         if prof is not None:
             prof.lap("encode")
         if self.peer is None:

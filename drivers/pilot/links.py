@@ -63,11 +63,9 @@ class OfflineLink:
         self.mav.seq = (self.mav.seq + 1) % 256
         return self.send_bytes(packet)
 
-    def send_wire(self, layout, values) -> bytes:
-        """As :meth:`drivers.mavlink.link.UdpLink.send_wire`."""
-        packet = fastcodec.pack_wire(self.mav, layout, values)
-        if packet is None:
-            return self.send(fastcodec.message_from_wire(layout, values))
+    def send_fields(self, layout, fields) -> bytes:
+        """As :meth:`drivers.mavlink.link.UdpLink.send_fields`."""
+        packet = fastcodec.pack_fields(self.mav, layout, fields)
         self.mav.seq = (self.mav.seq + 1) % 256
         return self.send_bytes(packet)
 

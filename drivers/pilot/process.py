@@ -287,7 +287,7 @@ class Pilot:
         their channels (none without actuators). The packet sent, or None."""
         if pwm_us is None:
             return self._send_hil(hil_actuator_controls(tick, np.zeros(0), armed=armed, lockstep=True))
-        packet = self.hil.send_wire(ACTUATOR_LAYOUT, self.hil_channels.wire(tick, pwm_us, armed=armed, lockstep=True))
+        packet = self.hil.send_fields(ACTUATOR_LAYOUT, self.hil_channels.fields(tick, pwm_us, armed=armed, lockstep=True))
         self._said("hil", packet)
         return packet
 

@@ -232,8 +232,8 @@ def test_the_fast_path_can_be_switched_off_on_a_live_parser():
 
 
 def test_the_pilots_answer_packs_from_its_wire_items_as_pymavlink_packs_the_message():
-    """The pilot sends HIL_ACTUATOR_CONTROLS from its wire items (``ActuatorChannels.wire``,
-    ``send_wire``): the bytes of pymavlink's own class packing the same fields, channels
+    """The pilot sends HIL_ACTUATOR_CONTROLS from its fields (``ActuatorChannels.fields``,
+    ``send_fields``, no message built): the bytes of pymavlink's own class packing the same fields, channels
     honoured (thruster i on its channel), NaN as 0; and pymavlink's signed packet when the
     link signs."""
     from drivers.pilot.links import OfflineLink
@@ -247,7 +247,7 @@ def test_the_pilots_answer_packs_from_its_wire_items_as_pymavlink_packs_the_mess
         if k % 7 == 0:
             pwm[1] = np.nan
         armed = bool(k % 2)
-        sent = link.send_wire(hil.ACTUATOR_LAYOUT, channels.wire(0.01 * k, pwm, armed=armed))
+        sent = link.send_fields(hil.ACTUATOR_LAYOUT, channels.fields(0.01 * k, pwm, armed=armed))
         controls = [0.0] * 16
         for i, c in enumerate((2, 0, 7)):
             controls[c] = 0.0 if np.isnan(pwm[i]) else float((pwm[i] - channels.neutral_pwm_us[i]) / channels.half_range_us[i])
@@ -260,5 +260,5 @@ def test_the_pilots_answer_packs_from_its_wire_items_as_pymavlink_packs_the_mess
     signer.mav.signing.secret_key = bytes(32)
     signer.mav.signing.sign_outgoing = True
     signer.mav.signing.timestamp = 99
-    packet = signer.send_wire(hil.ACTUATOR_LAYOUT, channels.wire(1.0, np.full(3, 1600.0), armed=True))
+    packet = signer.send_fields(hil.ACTUATOR_LAYOUT, channels.fields(1.0, np.full(3, 1600.0), armed=True))
     assert packet[2] == dialect.MAVLINK_IFLAG_SIGNED

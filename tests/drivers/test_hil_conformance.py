@@ -45,6 +45,7 @@ from autopilot.model.dynamics import state_derivative
 from autopilot.model.kinematics import Rzyx, ssa_array
 from autopilot.configfiles import PROJECT_CONFIGS
 from drivers.mavlink import hil
+from drivers.mavlink.fastcodec import pack_fields
 from drivers.mavlink.frames import EARTH_FIELD_NED_GAUSS, FrameEncoder, rotation_vector
 from drivers.sim import origin_of
 from sitl.scenario import load_scenario
@@ -87,13 +88,21 @@ def fly() -> dict:
     steps = int(round(DURATION_S / scenario.step_s))
     t, eta, nu, nu_dot, nu_dot_start = [], [], [], [], []
     frames = []  # per step: the messages pymavlink parsed
+    mismatched, kinds = [], set()  # steps whose bytes are not pymavlink's; the messages sent
     for _ in range(steps + 1):
         now = vehicle.t
         truth_nu_dot = vehicle.nu_dot_body
         t.append(now), eta.append(vehicle.eta_ned.copy()), nu.append(vehicle.nu_body.copy()), nu_dot.append(truth_nu_dot)
         samples = vehicle.sense()
         accel = specific_force_body(vehicle.eta_ned, vehicle.nu_body, truth_nu_dot, np.zeros(3))
-        data = b"".join(bytes(m.pack(sender)) for m in encoder.encode(now, samples, vehicle.eta_ned, vehicle.nu_body, accel))
+        # the bytes the simulator sends (its link packs the frame's fields without building
+        # messages), and pymavlink's own classes packing the same fields
+        frame = encoder.encode_fields(now, samples, vehicle.eta_ned, vehicle.nu_body, accel)
+        data = b"".join(pack_fields(sender, layout, fields) for layout, fields in frame)
+        reference = b"".join(bytes(layout.cls(*fields).pack(sender)) for layout, fields in frame)
+        if data != reference:
+            mismatched.append(now)
+        kinds.update(layout.name for layout, _ in frame)
         frames.append(parser.parse_buffer(data) or [])
         autopilot.push(samples, now)
         out = autopilot.cycle(now)
@@ -104,7 +113,7 @@ def fly() -> dict:
     latency = {m.kind: m.latency_s for m in est.sensors}
     return dict(t=np.array(t), eta=np.array(eta), nu=np.array(nu), nu_dot=np.array(nu_dot), nu_dot_start=np.array(nu_dot_start), frames=frames, dt=scenario.step_s,
                 latency=latency, scenario=scenario, origin=origin_of(scenario), density=est.filter.water_density_kg_m3,
-                p0=est.filter.surface_pressure_pa)
+                p0=est.filter.surface_pressure_pa, mismatched=mismatched, kinds=kinds)
 
 
 def _index(run, t_s: float) -> int:
@@ -129,6 +138,13 @@ def _backward_specific_force(run, k: int, r_body: np.ndarray) -> np.ndarray:
     dt = run["dt"]
     nu_dot = (run["nu"][k] - run["nu"][k - 1]) / dt
     return specific_force_body(run["eta"][k], run["nu"][k], nu_dot, r_body)
+
+
+def test_the_frames_are_the_bytes_pymavlink_packs(run):
+    """What the simulator sends (fields packed without messages) is byte for byte what
+    pymavlink's generated classes pack, for every message kind of the frame."""
+    assert run["kinds"] >= {"HIL_SENSOR", "ATTITUDE", "VISION_POSITION_DELTA", "VISION_POSITION_ESTIMATE", "HIL_STATE_QUATERNION"}, run["kinds"]
+    assert run["mismatched"] == []
 
 
 def test_the_run_manoeuvres(run):
