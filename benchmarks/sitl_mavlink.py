@@ -2,7 +2,8 @@
 stage; the MAVLink encode/decode a cycle costs; and the two-process lockstep SITL's speed.
 
 Goals: the cycle (decode the period's sensor messages → estimator → law → allocator →
-encode the actuator message) <= 35 µs median and at most half the straightforward
+encode the actuator message; the frames read as the pilot reads them, by its frame lane
+where it takes them) <= 35 µs median and at most half the straightforward
 reference cycle's (:mod:`benchmarks.reference_cycle`), timed per period in the same run;
 two-process lockstep >= 25x real time at a 400 Hz control rate and >= 100x at 100 Hz,
 reported as wall seconds per simulated second (goals 0.04 and 0.01) so that, as everywhere
@@ -46,8 +47,9 @@ def _frames(scenario, law: str):
 
 
 def autopilot_cycle() -> list[Measurement]:
-    from drivers.mavlink.frames import FrameDecoder
-    from drivers.mavlink.hil import ActuatorChannels, Origin
+    from drivers.mavlink.fastcodec import pack_fields
+    from drivers.mavlink.frames import FrameDecoder, FrameLane
+    from drivers.mavlink.hil import ACTUATOR_LAYOUT, ActuatorChannels, Origin
     from drivers.mavlink.parser import DatagramParser
     from drivers.mavlink.protocol import dialect
     from benchmarks.reference_cycle import reference_for
@@ -66,9 +68,11 @@ def autopilot_cycle() -> list[Measurement]:
             names.setdefault(spec.kind, spec.name)
         decoder = FrameDecoder(Origin(*scenario.origin), names, scenario.autopilot.sensor_delays())
         parser = DatagramParser()
+        # as the pilot reads its frames: the lane where it takes one, else the messages
+        lane = FrameLane(decoder, parser, {s.name: i for i, s in enumerate(autopilot.navigation.config.sensors)})
         out_mav = dialect.MAVLink(None, srcSystem=1, srcComponent=1)
         channels = ActuatorChannels.from_layout(autopilot.actuation.layout)
-        stage_us: dict[str, list[float]] = {k: [] for k in ("decode", "estimator", "law", "allocator", "codec", "encode", "cycle")}
+        stage_us: dict[str, list[float]] = {k: [] for k in ("decode", "estimator", "law", "allocator", "codec", "encode", "answer", "cycle")}
         clock = time.perf_counter_ns
 
         def timed(name, fn):
@@ -94,17 +98,33 @@ def autopilot_cycle() -> list[Measurement]:
             datagram = b"".join(m.pack(mav) for m in messages)
             start = clock()
             tick = None
-            for msg in parser.parse(datagram):
-                got, closes = decoder.decode(msg)
-                autopilot.push(got)
-                tick = closes if closes is not None else tick
+            frame = lane.take(datagram)
+            if frame is not None:
+                if len(frame.rows):
+                    autopilot.push_rows(frame.rows, len(frame.rows))
+                if decoder.accept_tick(frame.sensor_time_usec):
+                    fresh = lane.sensor_rows(frame.sensor_items)
+                    autopilot.push_rows(fresh, len(fresh))
+                    tick = frame.sensor_time_usec / 1e6
+            else:
+                for msg in parser.parse(datagram):
+                    got, closes = decoder.decode(msg)
+                    autopilot.push(got)
+                    tick = closes if closes is not None else tick
             decoded = clock()
-            out = autopilot.cycle(tick, link_t=0.0)
-            cycled = clock()
-            packet = channels.message(tick, out.commands.pwm_us, armed=out.armed).pack(out_mav)
+            sent = []
+
+            def answer(pwm_us, armed, tick=tick, sent=sent):
+                begun = clock()
+                sent.append(pack_fields(out_mav, ACTUATOR_LAYOUT, channels.fields(tick, pwm_us, armed=armed)))
+                sent.append((begun, clock()))
+
+            out = autopilot.cycle(tick, link_t=0.0, answer=answer)
             done = clock()
+            packet, (begun, answered) = sent
             stage_us["decode"].append((decoded - start) / 1e3)
-            stage_us["encode"].append((done - cycled) / 1e3)
+            stage_us["encode"].append((answered - begun) / 1e3)
+            stage_us["answer"].append((answered - start) / 1e3)
             stage_us["cycle"].append((done - start) / 1e3)
             # the straightforward cycle on the same period's truth, timed the same way
             reference_frame = reference.frame(t, vehicle.eta_ned, vehicle.nu_body)
@@ -122,6 +142,8 @@ def autopilot_cycle() -> list[Measurement]:
         rows.append(replace(ours, note=f"the whole cycle; {ours.median / ref.median:.2f}x the reference's median (goal <= 0.5x)"))
         rows.append(ref)
         total = statistics.median(cycle)
+        answered = summarise(f"  {rate_hz} Hz: decode→answer", "µs", stage_us["answer"][skip:], None, "")
+        rows.append(replace(answered, note=f"the commands out (the cycle's accounting follows); {answered.median / ref.median:.2f}x the reference's median"))
         for name in ("decode", "estimator", "law", "allocator", "codec", "encode"):
             samples = stage_us[name][skip:]
             if not samples:  # a stage the cycle no longer calls on its own (a compiled path)

@@ -277,6 +277,24 @@ class PrefixDecoder:
         return out, used
 
 
+def scan_whole(datagram: bytes, rows: np.ndarray) -> int:
+    """The number of frames of ``datagram`` when it is nothing but fast-decodable frames
+    (:func:`scan_frames` takes it to its end), their (start, kind, payload length) in the
+    first rows of ``rows`` (MAX_FRAMES, 3); 0 otherwise."""
+    if len(datagram) < HEADER_LEN + CRC_LEN or datagram[0] != MAGIC_V2:
+        return 0
+    count, used = scan_frames(datagram, _IDS, _EXTRAS, _SIZES, rows)
+    return count if used == len(datagram) else 0
+
+
+def unpack_frame(layout: Layout, datagram: bytes, start: int, plen: int) -> tuple:
+    """The wire-order items of the checked frame at ``start`` (trailing zeros restored)."""
+    if plen == layout.size:
+        return layout.unpacker.unpack_from(datagram, start + HEADER_LEN)
+    begin = start + HEADER_LEN
+    return layout.unpacker.unpack(datagram[begin : begin + plen] + _ZEROS[: layout.size - plen])
+
+
 def decode_packet(packet: bytes):
     """The message of one whole packet if it is a fast-decodable frame filling ``packet``
     exactly (what pymavlink's ``decode`` returns for it), else None (pymavlink's to decide)."""
@@ -382,5 +400,5 @@ def fast_message(name: str, *args, **kwargs):
 
 __all__ = [
     "BY_NAME", "FAST_CLASSES", "HOT_MESSAGES", "LAYOUTS", "Layout", "MAX_FRAMES", "PrefixDecoder", "decode_packet", "fast_message",
-    "pack_fields", "pack_wire", "packet_crc", "scan_frames", "warm_up", "x25_crc",
+    "pack_fields", "pack_wire", "scan_whole", "unpack_frame", "packet_crc", "scan_frames", "warm_up", "x25_crc",
 ]  # fmt: skip

@@ -44,7 +44,7 @@ from autopilot.estimation.samples import (
 )
 from autopilot.model.constants import GRAVITY
 from autopilot.model.kinematics import Rzyx
-from drivers.mavlink import hil
+from drivers.mavlink import fastcodec, hil
 from drivers.mavlink.fastcodec import BY_NAME, FAST_CLASSES
 from drivers.mavlink.hil import Origin
 from drivers.mavlink.protocol import dialect
@@ -272,30 +272,39 @@ class FrameDecoder:
     #: the refused ticks that may be the plant's new timeline: (newest tick, how many in a row)
     _leap: tuple[int, int] = field(default=(-1, 0), init=False, repr=False)
 
+    def accept_tick(self, t_usec: int) -> bool:
+        """Whether a HIL_SENSOR stamped ``t_usec`` closes a frame (it is the new tick),
+        counted: out of order, a refused leap, an accepted leap, the frames lost since the
+        last tick."""
+        c = self.counters
+        if t_usec <= self.last_tick_usec:
+            c.out_of_order += 1
+            return False
+        last = self.last_tick_usec
+        if last >= 0 and t_usec - last > self.max_tick_jump_usec:
+            newest, in_row = self._leap
+            in_row = in_row + 1 if newest >= 0 and 0 < t_usec - newest <= self.max_tick_jump_usec else 1
+            self._leap = (t_usec, in_row)
+            if in_row < LEAP_CONFIRM_FRAMES:
+                c.future += 1  # one leap is a corrupt or forged stamp
+                return False
+            c.leaps += 1  # the new timeline held: the link was out, the plant ran on
+        self._leap = (-1, 0)
+        if last >= 0 and self.step_usec > 0:
+            c.lost += max(0, round((t_usec - last) / self.step_usec) - 1)
+        self.last_tick_usec = t_usec
+        c.frames += 1
+        return True
+
     def decode(self, msg) -> tuple[list[Sample], float | None]:
         """(samples in ``msg``, the frame time if ``msg`` closes a frame, else None)."""
         kind = msg.get_type()
         c = self.counters
         out: list[Sample] = []
         if kind == "HIL_SENSOR":
-            if msg.time_usec <= self.last_tick_usec:
-                c.out_of_order += 1
+            if not self.accept_tick(msg.time_usec):
                 return [], None
-            last = self.last_tick_usec
-            if last >= 0 and msg.time_usec - last > self.max_tick_jump_usec:
-                newest, in_row = self._leap
-                in_row = in_row + 1 if newest >= 0 and 0 < msg.time_usec - newest <= self.max_tick_jump_usec else 1
-                self._leap = (msg.time_usec, in_row)
-                if in_row < LEAP_CONFIRM_FRAMES:
-                    c.future += 1  # one leap is a corrupt or forged stamp
-                    return [], None
-                c.leaps += 1  # the new timeline held: the link was out, the plant ran on
-            self._leap = (-1, 0)
-            if last >= 0 and self.step_usec > 0:
-                c.lost += max(0, round((msg.time_usec - last) / self.step_usec) - 1)
-            self.last_tick_usec = msg.time_usec
             out = hil.samples_from_hil_sensor(msg, self.names, self.delays_s)
-            c.frames += 1
             c.samples += len(out)
             return out, msg.time_usec / 1e6
         sample: Sample | None = None
@@ -318,3 +327,111 @@ class FrameDecoder:
             return [], None
         c.samples += 1
         return [sample], None
+
+
+@dataclass
+class LaneFrame:
+    """A lockstep frame read by :class:`FrameLane`: its packets (for the listeners and the
+    tlog), the samples of the messages before its HIL_SENSOR as filter rows, and that
+    HIL_SENSOR's stamp and fields (wire order) for the pilot to close the frame with."""
+
+    packets: list[bytes]
+    rows: np.ndarray  # (k, ROW_COLUMNS): the ATTITUDE samples, in order
+    sensor_time_usec: int
+    sensor_items: tuple
+
+
+class FrameLane:
+    """The pilot's reading of a lockstep frame without messages: a datagram of nothing but
+    ATTITUDE, HIL_STATE_QUATERNION and one closing HIL_SENSOR, whole, unsigned MAVLink 2
+    with good CRCs (the parser checks and counts it as its fast path does), is read field
+    by field into filter rows (:meth:`~autopilot.estimation.NavigationFilter.push_rows`),
+    counted in ``decoder``'s counters as :meth:`FrameDecoder.decode` counts the same
+    messages, and gives the same samples: the replay of a record, which decodes its packets
+    one by one, holds them equal. Any other datagram is the parser's (:meth:`take` gives
+    None). ``slots`` maps the filter's sensor names to their rows' slots."""
+
+    KINDS = ("ATTITUDE", "HIL_STATE_QUATERNION", "HIL_SENSOR")
+
+    def __init__(self, decoder: FrameDecoder, parser, slots: dict[str, int]) -> None:
+        from autopilot.estimation import kernels
+
+        self.decoder = decoder
+        self.parser = parser
+        self._k = kernels
+        index = {layout.name: i for i, layout in enumerate(fastcodec.LAYOUTS)}
+        self._attitude, self._truth, self._sensor = (index[name] for name in self.KINDS)
+        self._kinds = frozenset((self._attitude, self._truth, self._sensor))
+        self._frames = np.zeros((fastcodec.MAX_FRAMES, 3), dtype=np.int64)
+        names = decoder.names
+        self._ahrs_slot = slots.get(names["ahrs"]) if "ahrs" in names else None
+        #: per HIL_SENSOR kind read: (slot, delay µs); a kind whose sensor the filter lacks
+        #: leaves the frame to the parser (the readable push counts it)
+        self._sensor_slots = {kind: (slots.get(names[kind]), int(round(decoder.delays_s.get(kind, 0.0) * 1e6)))
+                              for kind in ("pressure", "gyro", "imu") if kind in names}
+        self.usable = ("ahrs" not in names or self._ahrs_slot is not None) and all(s is not None for s, _ in self._sensor_slots.values())
+        #: frames read here
+        self.frames = 0
+
+    def take(self, datagram: bytes) -> LaneFrame | None:
+        """The frame in ``datagram``, counted; or None (nothing counted) when it is not one
+        this lane reads."""
+        if not self.usable:
+            return None
+        frames = self._frames
+        count = self.parser.take_frames(datagram, self._kinds, frames, closing=self._sensor)
+        if count == 0:
+            return None
+        self.frames += 1
+        k = self._k
+        c = self.decoder.counters
+        layouts = fastcodec.LAYOUTS
+        packets = []
+        rows = np.zeros((count - 1, k.ROW_COLUMNS))
+        n = 0
+        sensor_items = None
+        for start, kind, plen in frames[:count].tolist():
+            packets.append(datagram[start : start + fastcodec.HEADER_LEN + plen + fastcodec.CRC_LEN])
+            if kind == self._sensor:
+                sensor_items = fastcodec.unpack_frame(layouts[kind], datagram, start, plen)
+            elif kind == self._truth:
+                c.truth += 1
+            elif self._ahrs_slot is not None and datagram[start + 6] == AHRS_COMPONENT:
+                time_boot_ms, roll, pitch, yaw = fastcodec.unpack_frame(layouts[kind], datagram, start, plen)[:4]
+                row = rows[n]
+                row[k.R_SLOT] = self._ahrs_slot
+                row[k.R_T] = time_boot_ms / 1e3
+                row[k.R_VALUES : k.R_VALUES + 3] = roll, pitch, yaw
+                row[k.R_VALID] = 1.0
+                n += 1
+                c.samples += 1
+            else:
+                c.ignored += 1  # an ATTITUDE of another component
+        return LaneFrame(packets, rows[:n], sensor_items[0], sensor_items)
+
+    def sensor_rows(self, items: tuple) -> np.ndarray:
+        """The closing HIL_SENSOR's samples as rows (pressure, gyro, IMU, as
+        :func:`~drivers.mavlink.hil.samples_from_hil_sensor` gives them), counted."""
+        k = self._k
+        t_usec, xacc, yacc, zacc, xgyro, ygyro, zgyro = items[:7]
+        abs_pressure, fields = items[10], items[14]
+        out = np.zeros((3, k.ROW_COLUMNS))
+        n = 0
+        slots = self._sensor_slots
+        if fields & hil.ABS_PRESSURE_BIT and "pressure" in slots:
+            slot, delay = slots["pressure"]
+            out[n, : 3] = slot, (t_usec - delay) / 1e6, abs_pressure * 100.0
+            out[n, k.R_VALID] = 1.0
+            n += 1
+        if fields & hil.GYRO_BITS == hil.GYRO_BITS and "gyro" in slots:
+            slot, delay = slots["gyro"]
+            out[n, : 5] = slot, (t_usec - delay) / 1e6, xgyro, ygyro, zgyro
+            out[n, k.R_VALID] = 1.0
+            n += 1
+        if fields & hil.ACCEL_BITS == hil.ACCEL_BITS and "imu" in slots:
+            slot, delay = slots["imu"]
+            out[n, : 2] = slot, (t_usec - delay) / 1e6
+            out[n, k.R_VALID] = 1.0
+            n += 1
+        self.decoder.counters.samples += n
+        return out[:n]

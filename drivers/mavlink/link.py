@@ -25,6 +25,7 @@ import os
 import select
 import socket
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -229,6 +230,9 @@ class UdpLink:
         #: hold the tlog's records until :meth:`write_records` (the same records, in order)
         self.defer_records = False
         self._unwritten: list[tuple[bytes, float]] = []
+        #: reads a datagram from the peer without messages, or gives None (the parser's
+        #: then): what it gives back (with ``packets``) is handed out in the messages' place
+        self.lane: Callable[[bytes], object | None] | None = None
         try:
             self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             self.peer: tuple[str, int] | None = self._endpoint_mode.open(self.sock, host, port)
@@ -383,6 +387,18 @@ class UdpLink:
             if prof is not None:
                 prof.lap("recv")
             self.counters.received_datagrams += 1
+            if self.lane is not None and sender == self.peer:
+                frame = self.lane(data)
+                if frame is not None:
+                    if prof is not None:
+                        prof.lap("decode")
+                    wait = 0.0
+                    self._peer_heard = self._clock()
+                    if self.tlog is not None:
+                        for packet in frame.packets:
+                            self._log(packet)
+                    out.append(frame)
+                    continue
             messages = self.parser.parse(data)
             if prof is not None:
                 prof.lap("decode")

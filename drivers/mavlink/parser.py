@@ -28,6 +28,8 @@ from __future__ import annotations
 import struct
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from autopilot.counters import Counters
 from drivers.mavlink import fastcodec
 from drivers.mavlink.protocol import dialect
@@ -159,6 +161,35 @@ class DatagramParser:
             out.append(msg)
         self._drop_leftover()
         return out
+
+    def take_frames(self, datagram: bytes, kinds: frozenset[int], rows: np.ndarray, *, closing: int) -> int:
+        """For a datagram of nothing but whole fast-decodable frames, all of them of the
+        hot messages ``kinds`` (indices into ``fastcodec.LAYOUTS``), the last one and only
+        that one of kind ``closing``, with the fast path allowed: count it as :meth:`parse`
+        would and return its frame count, their (start, kind, payload length) in ``rows``,
+        for the caller to read without messages. Any other datagram: 0, nothing counted
+        (it is :meth:`parse`'s)."""
+        if not self._fast_allowed() or type(datagram) is not bytes:
+            return 0
+        count = fastcodec.scan_whole(datagram, rows)
+        if count == 0:
+            return 0
+        found = rows[:count, 1].tolist()
+        if found[-1] != closing or found.count(closing) != 1 or not kinds.issuperset(found):
+            return 0
+        c = self.counters
+        c.datagrams += 1
+        mav = self._mav
+        mav.total_bytes_received += len(datagram)
+        mav.total_packets_received += count
+        mav.have_prefix_error = False
+        mav.expected_length = dialect.HEADER_LEN_V2 + 2
+        self._fast.decoded += count
+        for start in rows[:count, 0].tolist():
+            c.packets += 1
+            self._count_key((datagram[start + 5], datagram[start + 6]), datagram[start + 4])
+        self._drop_leftover()
+        return count
 
     def decode_packet(self, packet: bytes, keep: frozenset[int] | None = None):
         """One whole packet, as a tlog record holds it, decoded by pymavlink's ``decode``

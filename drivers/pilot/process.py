@@ -37,7 +37,7 @@ from autopilot.build import build_autopilot
 from autopilot.configuration import AutopilotConfig
 from autopilot.loop import Autopilot, Event, Mode
 from autopilot.timebase import usec
-from drivers.mavlink.frames import FrameDecoder
+from drivers.mavlink.frames import FrameDecoder, FrameLane, LaneFrame
 from drivers.mavlink.gcs import GroundStationServer
 from drivers.mavlink.hil import ACTUATOR_LAYOUT, ActuatorChannels, Origin, hil_actuator_controls
 from drivers.mavlink.link import SpinPolicy, StepProfile, UdpLink
@@ -181,6 +181,19 @@ class Pilot:
             control_t=lambda: self._t_control, monotonic=self.clock.monotonic, lockstep=lockstep,
         )
         self.resent = 0
+        #: the HIL link's lockstep frames read without messages (:class:`FrameLane`), when
+        #: the filter takes rows (its compiled acceptance) and this class reads no message itself
+        self.lane: FrameLane | None = None
+        nav = self.autopilot.navigation
+        if self.reads_frames_by_lane and nav is not None and nav.config.backend == "compiled" and hasattr(self.hil, "lane"):
+            lane = FrameLane(self.decoder, self.hil.parser, {s.name: i for i, s in enumerate(nav.config.sensors)})
+            if lane.usable:
+                self.lane = lane
+                self.hil.lane = lane.take
+
+    #: whether the HIL link's frames may be read by a :class:`FrameLane` (False for a pilot
+    #: that looks at each message in ``on_hil_message``)
+    reads_frames_by_lane = True
 
     @classmethod
     def open(cls, config: AutopilotConfig, law: str, *, hil: str, gcs: str | None, hil_tlog=None, gcs_tlog=None, record_dir=None,
@@ -337,8 +350,53 @@ class Pilot:
             self._on_can()  # what came on the bus before this frame belongs to it
         answered = False
         for msg in self.hil.recv(0.0):
-            answered |= self.on_hil_message(msg, self._heard("hil", bytes(msg.get_msgbuf())))
+            if type(msg) is LaneFrame:
+                answered |= self.on_lane_frame(msg)
+            else:
+                answered |= self.on_hil_message(msg, self._heard("hil", bytes(msg.get_msgbuf())))
         return answered
+
+    def on_lane_frame(self, frame: LaneFrame) -> bool:
+        """A frame the lane read: what :meth:`on_hil_message` does with its messages in
+        turn (the attitudes pending, the HIL_SENSOR closing the frame); whether it closed one."""
+        prof = self.profile
+        now = 0.0
+        for packet in frame.packets:
+            now = self._heard("hil", packet)  # the closing HIL_SENSOR's stamp last
+        if prof is not None:
+            prof.lap("record")
+        if len(frame.rows):
+            self._pending.append(frame.rows)
+        t_usec = frame.sensor_time_usec
+        if t_usec == self.decoder.last_tick_usec and self._last_actuator is not None:
+            self.hil.send_bytes(self._last_actuator)  # the plant re-sent a frame: our answer was lost
+            self.resent += 1
+            return False
+        if not self.decoder.accept_tick(t_usec):
+            return False
+        self._pending.append(self.lane.sensor_rows(frame.sensor_items))
+        if prof is not None:
+            prof.lap("decode")
+        return self._close_frame(t_usec / 1e6, now)
+
+    def _push_pending(self, tick: float) -> None:
+        """The samples that came since the last frame, in order: decoded ones and the lane's rows."""
+        pending = self._pending
+        if not any(type(item) is np.ndarray for item in pending):
+            self.autopilot.push(pending, tick)
+        else:
+            samples: list = []
+            for item in pending:
+                if type(item) is not np.ndarray:
+                    samples.append(item)
+                    continue
+                if samples:
+                    self.autopilot.push(samples, tick)
+                    samples = []
+                self.autopilot.push_rows(item, len(item), tick)
+            if samples:
+                self.autopilot.push(samples, tick)
+        pending.clear()
 
     def on_hil_message(self, msg, now: float) -> bool:
         """One message from the plant, received at ``now``; whether it closed a frame."""
@@ -355,6 +413,12 @@ class Pilot:
             prof.lap("decode")
         if tick is None:
             return False
+        return self._close_frame(tick, now)
+
+    def _close_frame(self, tick: float, now: float) -> bool:
+        """The frame at ``tick`` (its HIL_SENSOR handled at ``now``) is whole: push what
+        came with it, cycle, answer, tell; True."""
+        prof = self.profile
         if prof is not None and self.cycles == 0:
             prof.restart()  # the steps start with the first frame
         if self._can_sensor_msgs:  # CAN sensors: dated by their arrival, this tick
@@ -364,8 +428,7 @@ class Pilot:
                 self._pending.extend(samples_from(got, tick, delays_s=self.delays, names=self.can_names))
             self._can_sensor_msgs.clear()
         # the frame's samples arrived with it: at its time
-        self.autopilot.push(self._pending, tick)
-        self._pending.clear()
+        self._push_pending(tick)
         started = self.clock.perf()
         self._t_control = tick
         self.server.check_timeouts(tick if self.lockstep else now)

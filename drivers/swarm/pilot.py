@@ -78,6 +78,8 @@ class SwarmPilot(Pilot):
 
     #: the position report carries this period's estimate and goes out before the commands
     answer_first = False
+    #: each HIL message is looked at (the leader's reports, the formation's clock)
+    reads_frames_by_lane = False
 
     def _send_actuators(self, tick: float, pwm_us, armed: bool):
         if self._t_control >= self._report_due - 1e-9:
