@@ -7,6 +7,7 @@ same bytes or values, as the tests hold."""
 
 from __future__ import annotations
 
+import dataclasses
 import gc
 import time
 
@@ -60,7 +61,7 @@ def hil_frame_decode() -> list[Measurement]:
     """One period's datagram → messages → samples: the pilot's parser and frame decoder,
     pymavlink's parser against the fast one (the same FrameDecoder after both)."""
     from drivers.mavlink.fastcodec import warm_up
-    from drivers.mavlink.frames import FrameDecoder
+    from drivers.mavlink.frames import FrameDecoder, FrameLane
     from drivers.mavlink.hil import Origin
     from drivers.mavlink.parser import DatagramParser
     from drivers.mavlink.protocol import dialect
@@ -91,17 +92,43 @@ def hil_frame_decode() -> list[Measurement]:
 
         return run
 
+    def by_lane():
+        """The pilot's way: its frame lane's rows where it takes the frame, else the messages."""
+        parser = DatagramParser()
+        decoder = FrameDecoder(Origin(*scenario.origin), names, {})
+        lane = FrameLane(decoder, parser, {name: slot for slot, name in enumerate(names.values())})
+        index = [0]
+
+        def run():
+            index[0] = (index[0] + 1) % len(datagrams)
+            if index[0] == 0:
+                decoder.last_tick_usec = -1
+            datagram = datagrams[index[0]]
+            frame = lane.take(datagram)
+            if frame is None:
+                for msg in parser.parse(datagram):
+                    decoder.decode(msg)
+            elif decoder.accept_tick(frame.sensor_time_usec):
+                lane.sensor_rows(frame.sensor_items)
+
+        return run, lane
+
     crc = "pymavlink's CRC in C (fastcrc)" if dialect.mcrf4xx is not None else "pymavlink's CRC in Python"
-    return [
+    lane_run, lane = by_lane()
+    rows = [
         *_pair("HIL frame parse", parsing(DatagramParser(fast=False)), parsing(DatagramParser()), what=f"{per_frame:.2f} messages per frame; {crc}"),
         *_pair("HIL frame decode (parse + FrameDecoder)", decoding(DatagramParser(fast=False)), decoding(DatagramParser()),
                what="the same FrameDecoder after both"),
     ]
+    calls = lane.frames
+    pair = _pair("HIL frame to samples: messages / the frame lane", decoding(DatagramParser()), lane_run, what="the fast parse + FrameDecoder, against the lane")
+    share = (lane.frames - calls) / (CALLS + 200)
+    return rows + [pair[0], dataclasses.replace(pair[1], note=f"{pair[1].note}; the lane took {share:.0%} of the frames (the rest: DVL, USBL reports)")]
 
 
 def actuator_encode() -> list[Measurement]:
     """HIL_ACTUATOR_CONTROLS built and packed: pymavlink's class against the fast one."""
-    from drivers.mavlink.fastcodec import FAST_CLASSES, warm_up
+    from drivers.mavlink.fastcodec import BY_NAME, FAST_CLASSES, pack_fields, warm_up
     from drivers.mavlink.protocol import dialect
 
     warm_up()
@@ -110,8 +137,14 @@ def actuator_encode() -> list[Measurement]:
     reference_class = dialect.MAVLink_hil_actuator_controls_message
     fast_class = FAST_CLASSES["HIL_ACTUATOR_CONTROLS"]
     assert reference_class(1_250_000, controls, 128, 1).pack(mav) == fast_class(1_250_000, controls, 128, 1).pack(mav)
-    return _pair("HIL_ACTUATOR_CONTROLS build + pack", lambda: reference_class(1_250_000, controls, 128, 1).pack(mav),
-                 lambda: fast_class(1_250_000, controls, 128, 1).pack(mav), what="8 thrusters")
+    layout = BY_NAME["HIL_ACTUATOR_CONTROLS"]
+    fields = (1_250_000, controls, 128, 1)
+    assert pack_fields(mav, layout, fields) == reference_class(*fields).pack(mav)
+    return [
+        *_pair("HIL_ACTUATOR_CONTROLS build + pack", lambda: reference_class(*fields).pack(mav), lambda: fast_class(*fields).pack(mav), what="8 thrusters"),
+        *_pair("HIL_ACTUATOR_CONTROLS: build + pack / pack its fields", lambda: fast_class(*fields).pack(mav), lambda: pack_fields(mav, layout, fields),
+               what="the fast class against packing the fields (the pilot's answer)"),
+    ]
 
 
 def dronecan_raw_command() -> list[Measurement]:
