@@ -98,8 +98,10 @@ def hil_frame_decode() -> list[Measurement]:
         decoder = FrameDecoder(Origin(*scenario.origin), names, {})
         lane = FrameLane(decoder, parser, {name: slot for slot, name in enumerate(names.values())})
         index = [0]
+        runs = [0]
 
         def run():
+            runs[0] += 1
             index[0] = (index[0] + 1) % len(datagrams)
             if index[0] == 0:
                 decoder.last_tick_usec = -1
@@ -111,18 +113,17 @@ def hil_frame_decode() -> list[Measurement]:
             elif decoder.accept_tick(frame.sensor_time_usec):
                 lane.sensor_rows(frame.sensor_items)
 
-        return run, lane
+        return run, lane, runs
 
     crc = "pymavlink's CRC in C (fastcrc)" if dialect.mcrf4xx is not None else "pymavlink's CRC in Python"
-    lane_run, lane = by_lane()
+    lane_run, lane, runs = by_lane()
     rows = [
         *_pair("HIL frame parse", parsing(DatagramParser(fast=False)), parsing(DatagramParser()), what=f"{per_frame:.2f} messages per frame; {crc}"),
         *_pair("HIL frame decode (parse + FrameDecoder)", decoding(DatagramParser(fast=False)), decoding(DatagramParser()),
                what="the same FrameDecoder after both"),
     ]
-    calls = lane.frames
     pair = _pair("HIL frame to samples: messages / the frame lane", decoding(DatagramParser()), lane_run, what="the fast parse + FrameDecoder, against the lane")
-    share = (lane.frames - calls) / (CALLS + 200)
+    share = lane.frames / runs[0]
     return rows + [pair[0], dataclasses.replace(pair[1], note=f"{pair[1].note}; the lane took {share:.0%} of the frames (the rest: DVL, USBL reports)")]
 
 

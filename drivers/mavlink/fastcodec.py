@@ -237,11 +237,7 @@ _Header = dialect.MAVLink_header
 def _message(layout: Layout, msgbuf: bytearray, plen: int):
     """The message pymavlink's ``decode`` makes of the whole, checked frame ``msgbuf``
     (its constructor, then the same attributes set the same way)."""
-    if plen == layout.size:
-        unpacked = layout.unpacker.unpack_from(msgbuf, HEADER_LEN)
-    else:
-        unpacked = layout.unpacker.unpack(bytes(msgbuf[HEADER_LEN : HEADER_LEN + plen]) + _ZEROS[: layout.size - plen])
-    msg = layout.cls(*layout.values(unpacked))
+    msg = layout.cls(*layout.values(unpack_frame(layout, msgbuf, 0, plen)))
     msg._msgbuf = msgbuf
     msg._payload = msgbuf[6:-CRC_LEN]  # as pymavlink slices it (from byte 6 of the header)
     msg._crc = msgbuf[-2] | (msgbuf[-1] << 8)
@@ -292,7 +288,7 @@ def unpack_frame(layout: Layout, datagram: bytes, start: int, plen: int) -> tupl
     if plen == layout.size:
         return layout.unpacker.unpack_from(datagram, start + HEADER_LEN)
     begin = start + HEADER_LEN
-    return layout.unpacker.unpack(datagram[begin : begin + plen] + _ZEROS[: layout.size - plen])
+    return layout.unpacker.unpack(bytes(datagram[begin : begin + plen]) + _ZEROS[: layout.size - plen])
 
 
 def decode_packet(packet: bytes):

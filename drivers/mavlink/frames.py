@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from autopilot.counters import Counters
+from autopilot.estimation.kernels import R_SLOT, R_T, R_VALID, R_VALUES, ROW_COLUMNS
 from autopilot.estimation.samples import (
     AttitudeSample,
     DvlSample,
@@ -337,8 +338,11 @@ class LaneFrame:
 
     packets: list[bytes]
     rows: np.ndarray  # (k, ROW_COLUMNS): the ATTITUDE samples, in order
-    sensor_time_usec: int
     sensor_items: tuple
+
+    @property
+    def sensor_time_usec(self) -> int:
+        return self.sensor_items[0]
 
 
 class FrameLane:
@@ -354,11 +358,8 @@ class FrameLane:
     KINDS = ("ATTITUDE", "HIL_STATE_QUATERNION", "HIL_SENSOR")
 
     def __init__(self, decoder: FrameDecoder, parser, slots: dict[str, int]) -> None:
-        from autopilot.estimation import kernels
-
         self.decoder = decoder
         self.parser = parser
-        self._k = kernels
         index = {layout.name: i for i, layout in enumerate(fastcodec.LAYOUTS)}
         self._attitude, self._truth, self._sensor = (index[name] for name in self.KINDS)
         self._kinds = frozenset((self._attitude, self._truth, self._sensor))
@@ -383,11 +384,10 @@ class FrameLane:
         if count == 0:
             return None
         self.frames += 1
-        k = self._k
         c = self.decoder.counters
         layouts = fastcodec.LAYOUTS
         packets = []
-        rows = np.zeros((count - 1, k.ROW_COLUMNS))
+        rows = np.zeros((count - 1, ROW_COLUMNS))
         n = 0
         sensor_items = None
         for start, kind, plen in frames[:count].tolist():
@@ -399,39 +399,38 @@ class FrameLane:
             elif self._ahrs_slot is not None and datagram[start + 6] == AHRS_COMPONENT:
                 time_boot_ms, roll, pitch, yaw = fastcodec.unpack_frame(layouts[kind], datagram, start, plen)[:4]
                 row = rows[n]
-                row[k.R_SLOT] = self._ahrs_slot
-                row[k.R_T] = time_boot_ms / 1e3
-                row[k.R_VALUES : k.R_VALUES + 3] = roll, pitch, yaw
-                row[k.R_VALID] = 1.0
+                row[R_SLOT] = self._ahrs_slot
+                row[R_T] = time_boot_ms / 1e3
+                row[R_VALUES : R_VALUES + 3] = roll, pitch, yaw
+                row[R_VALID] = 1.0
                 n += 1
                 c.samples += 1
             else:
                 c.ignored += 1  # an ATTITUDE of another component
-        return LaneFrame(packets, rows[:n], sensor_items[0], sensor_items)
+        return LaneFrame(packets, rows[:n], sensor_items)
 
     def sensor_rows(self, items: tuple) -> np.ndarray:
         """The closing HIL_SENSOR's samples as rows (pressure, gyro, IMU, as
         :func:`~drivers.mavlink.hil.samples_from_hil_sensor` gives them), counted."""
-        k = self._k
         t_usec, xacc, yacc, zacc, xgyro, ygyro, zgyro = items[:7]
         abs_pressure, fields = items[10], items[14]
-        out = np.zeros((3, k.ROW_COLUMNS))
+        out = np.zeros((3, ROW_COLUMNS))
         n = 0
         slots = self._sensor_slots
         if fields & hil.ABS_PRESSURE_BIT and "pressure" in slots:
             slot, delay = slots["pressure"]
             out[n, : 3] = slot, (t_usec - delay) / 1e6, abs_pressure * 100.0
-            out[n, k.R_VALID] = 1.0
+            out[n, R_VALID] = 1.0
             n += 1
         if fields & hil.GYRO_BITS == hil.GYRO_BITS and "gyro" in slots:
             slot, delay = slots["gyro"]
             out[n, : 5] = slot, (t_usec - delay) / 1e6, xgyro, ygyro, zgyro
-            out[n, k.R_VALID] = 1.0
+            out[n, R_VALID] = 1.0
             n += 1
         if fields & hil.ACCEL_BITS == hil.ACCEL_BITS and "imu" in slots:
             slot, delay = slots["imu"]
             out[n, : 2] = slot, (t_usec - delay) / 1e6
-            out[n, k.R_VALID] = 1.0
+            out[n, R_VALID] = 1.0
             n += 1
         self.decoder.counters.samples += n
         return out[:n]

@@ -381,22 +381,18 @@ class Pilot:
 
     def _push_pending(self, tick: float) -> None:
         """The samples that came since the last frame, in order: decoded ones and the lane's rows."""
-        pending = self._pending
-        if not any(type(item) is np.ndarray for item in pending):
-            self.autopilot.push(pending, tick)
-        else:
-            samples: list = []
-            for item in pending:
-                if type(item) is not np.ndarray:
-                    samples.append(item)
-                    continue
-                if samples:
-                    self.autopilot.push(samples, tick)
-                    samples = []
-                self.autopilot.push_rows(item, len(item), tick)
+        samples: list = []
+        for item in self._pending:
+            if type(item) is not np.ndarray:
+                samples.append(item)
+                continue
             if samples:
                 self.autopilot.push(samples, tick)
-        pending.clear()
+                samples = []
+            self.autopilot.push_rows(item, len(item), tick)
+        if samples:
+            self.autopilot.push(samples, tick)
+        self._pending.clear()
 
     def on_hil_message(self, msg, now: float) -> bool:
         """One message from the plant, received at ``now``; whether it closed a frame."""
