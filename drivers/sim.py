@@ -142,11 +142,13 @@ class Simulator:
             return self.neutral.copy()
         return self.channels.pwm_us(command.commands_norm)
 
-    def _frame(self) -> tuple[int, bytes]:
+    def _frame(self, *, measured: bool = True) -> tuple[int, bytes]:
+        """Send the frame of the present step. ``measured`` False: this step's measurements
+        are not taken yet (:meth:`_measure_late` takes them after the frame is out)."""
         prof = self.profile
         v = self.vehicle
         t = v.t
-        samples = v.sense()
+        samples = v.sense() if measured else v.deliver()
         if prof is not None:
             prof.lap("sensors")
         if self.can_sensors is not None:  # on the bus first: they arrive before the frame's tick
@@ -221,8 +223,15 @@ class Simulator:
             prof.restart()
         # the tlog's records are written after each frame is out, while the autopilot works
         self.link.defer_records = self.link.tlog is not None
+        # with every sensor's latency at least half a step, the step's measurements wait
+        # until its frame is out, off the path from an answer to the next frame
+        late = self.vehicle.measures_late
         for _ in range(self.scenario.steps + 1):
-            frame_usec, datagram = self._frame()
+            frame_usec, datagram = self._frame(measured=not late)
+            if late:
+                self.vehicle.measure()
+                if prof is not None:
+                    prof.lap("sensors")
             if self.link.defer_records:
                 self.link.write_records()
                 if prof is not None:

@@ -23,6 +23,12 @@ rotation vector θ, from the previous body frame to the current), plus its error
 delivered ``latency_s`` after the report. Its first report has no previous one: the
 velocity of that instant, over one nominal period. The link carries exactly this, and the
 pilot reads it the same way (:func:`drivers.mavlink.hil.dvl_from_vision_position_delta`).
+
+A step's measurements are taken by one compiled call (:func:`_measure_compiled`: the schedule,
+the random walks, the draws from the suite's own generator, which numba shares with NumPy,
+and every kind's sample but the DVL's, which is rare and left to the readable code). The
+readable loop (``SensorSuite(compiled=False)``) is its twin: the two deliver the same samples
+bit for bit and leave the generator in the same state (tests/sitl/test_sensor_semantics.py).
 """
 
 from __future__ import annotations
@@ -33,6 +39,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numba import njit
+from numba.typed import List
 
 from autopilot.config import Table
 from autopilot.estimation.config import DEFAULTS, GPS_MAX_DEPTH_M, KINDS
@@ -85,20 +92,31 @@ class _State:
     reported: tuple | None = None  # (t, eta (6,)) of the last sample sent (the DVL's reference)
 
 
+#: each kind's code in the compiled measure
+KIND_CODES = {kind: code for code, kind in enumerate(("pressure", "ahrs", "gyro", "imu", "dvl", "usbl", "gps"))}
+_PRESSURE, _AHRS, _GYRO, _IMU, _DVL, _USBL, _GPS = range(7)
+
+
 @dataclass
 class SensorSuite:
     """The sensors of one run. Call :meth:`measure` at each plant step with the truth, then
-    :meth:`deliver` for what has arrived by then."""
+    :meth:`deliver` for what has arrived by then. ``compiled`` (default) takes each step's
+    measurements in one compiled call; False runs the readable loop, its twin."""
 
     models: tuple[SensorModel, ...]
     seed: int = 0
     water_density_kg_m3: float = 1025.0
     surface_pressure_pa: float = 101325.0
     gps_max_depth_m: float = GPS_MAX_DEPTH_M
+    compiled: bool = True
     _rng: np.random.Generator = field(init=False, repr=False)
     _states: dict[str, _State] = field(init=False, repr=False)
     _in_flight: list = field(init=False, repr=False)
     _seq: int = field(init=False, default=0)
+    _generator: object = field(init=False, default=None, repr=False, compare=False)  # _generator_box(_rng), made on first use
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "_generator": None}  # the compiled box does not pickle; made again on use
 
     def __post_init__(self) -> None:
         self._rng = np.random.default_rng(self.seed)
@@ -110,12 +128,49 @@ class SensorSuite:
         self._in_flight = []
         # per model, what measure() reads every step, looked up once
         self._schedule = [(m, self._states[m.name], len(m.sigma), 1.0 / m.rate_hz, 0.5 / m.rate_hz) for m in self.models]
+        if self.compiled:
+            self._packed = _pack_models(self.models, [self._states[m.name].bias for m in self.models])
+            self._rows = np.empty(len(self.models), dtype=np.int64), np.empty((len(self.models), 3))
+            # per model: the sample's class (None: the DVL's, made by _sample), name, size (0: a scalar), latency
+            self._makers = [(_SAMPLE_CLASSES[m.kind], m.name, 0 if m.kind == "pressure" else len(m.sigma), m.latency_s) for m in self.models]
+            self._constants = np.array([self.surface_pressure_pa, self.water_density_kg_m3, self.gps_max_depth_m], dtype=np.float64)
 
     def measure(self, t: float, eta: np.ndarray, nu: np.ndarray, nu_dot: np.ndarray | None = None) -> None:
         """Take every sample due at time ``t`` from the true state: ``eta`` (6,) NED pose,
         ``nu`` (6,) body velocity and ``nu_dot`` (6,) its derivative (m/s², rad/s²), which
         an IMU needs (refused without it when one is due); ``nu_dot`` may be a function
         that returns it, called only when an IMU is due."""
+        if not self.compiled:
+            self._measure_readable(t, eta, nu, nu_dot)
+            return
+        p = self._packed
+        eta = np.asarray(eta, dtype=np.float64)
+        nu = np.asarray(nu, dtype=np.float64)
+        if self._generator is None:
+            self._generator = _generator_box(self._rng)
+        which, values = self._rows
+        given = nu_dot if nu_dot is not None and not callable(nu_dot) else None
+        args = (eta, nu, _NO_NU_DOT if given is None else np.asarray(given, dtype=np.float64), given is not None,
+                p.table, p.codes, p.windows, self._constants, which, values)
+        count = _measure_compiled(self._generator, float(t), *args)
+        if count < 0:  # an IMU is due: ν̇ asked for, and the step taken again (nothing was drawn)
+            nu_dot = nu_dot() if callable(nu_dot) else None
+            if nu_dot is None:
+                raise ValueError(f"IMU {self.models[-count - 1].name!r}: measure() needs the plant's nu_dot for specific force")
+            count = _measure_compiled(self._generator, float(t), eta, nu, np.asarray(nu_dot, dtype=np.float64), True, *args[4:])
+        for row in range(count):
+            i = int(which[row])
+            make, name, n, latency_s = self._makers[i]
+            if make is None:  # the DVL: its error drawn, its interval's velocity measured here
+                sample = self._sample(self.models[i], self._states[name], t, eta, nu, None, values[row, :3].copy())
+            elif n == 0:
+                sample = make(t, values[row, 0], name)
+            else:
+                sample = make(t, values[row, :n].copy(), name)
+            heapq.heappush(self._in_flight, (t + latency_s, self._seq, sample))
+            self._seq += 1
+
+    def _measure_readable(self, t: float, eta: np.ndarray, nu: np.ndarray, nu_dot) -> None:
         rng = self._rng
         due = t + 1e-12
         for m, st, n, period, half_period in self._schedule:
@@ -180,6 +235,126 @@ class SensorSuite:
                 return None
             return GpsSample(t, eta[0:2] + error, m.name)
         raise AssertionError(kind)
+
+
+_NO_NU_DOT = np.zeros(6)  # what the compiled measure gets when no IMU is due
+_SAMPLE_CLASSES = {"pressure": PressureSample, "ahrs": AttitudeSample, "gyro": GyroSample, "imu": ImuSample, "dvl": None,
+                   "usbl": UsblSample, "gps": GpsSample}
+
+
+# the columns of the compiled measure's table, one row per model: its parameters, then the
+# schedule's state, which the measure updates in place (LAST_T NaN: none yet)
+PERIOD, HALF_PERIOD, DROPOUT_P, NEXT_T, LAST_T = range(5)
+SIGMA, WALK, POSITION, BIAS = 5, 8, 11, 14  # 3 columns each
+# the columns of its integer table
+KIND, DIM, HAS_WALK, WINDOWS = range(4)
+
+
+@dataclass(frozen=True)
+class _PackedModels:
+    """The models as the compiled measure reads them (vectors padded to 3): ``table`` (k, 17)
+    floats by the columns above, ``codes`` (k, 4) integers, ``windows`` (k, most, 2) s."""
+
+    table: np.ndarray
+    codes: np.ndarray
+    windows: np.ndarray
+
+
+def _pack_models(models: tuple[SensorModel, ...], biases: list[np.ndarray]) -> _PackedModels:
+    k = len(models)
+    table = np.zeros((k, 17))
+    codes = np.zeros((k, 4), dtype=np.int64)
+    windows = np.zeros((k, max([len(m.dropouts) for m in models] + [1]), 2))
+    for i, (m, bias) in enumerate(zip(models, biases)):
+        table[i, PERIOD], table[i, HALF_PERIOD], table[i, DROPOUT_P] = 1.0 / m.rate_hz, 0.5 / m.rate_hz, m.dropout_probability
+        table[i, LAST_T] = np.nan
+        for column, vector in ((SIGMA, m.sigma), (WALK, m.bias_walk), (POSITION, m.position_body_m), (BIAS, bias)):
+            if vector is not None:
+                vector = np.asarray(vector, dtype=np.float64).ravel()
+                table[i, column : column + len(vector)] = vector
+        codes[i] = KIND_CODES[m.kind], len(m.sigma), m.bias_walk is not None, len(m.dropouts)
+        for j, window in enumerate(m.dropouts):
+            windows[i, j] = window
+    return _PackedModels(table, codes, windows)
+
+
+@njit(cache=True)
+def _generator_box(rng):
+    """``rng`` in a typed list of one: numba passes a list to a compiled function in well under
+    a µs, but a ``Generator`` in about 10 (it looks up the bit generator's ctypes interface on
+    every call). The list's item shares the Generator's state: a draw in either is a draw in
+    both. Made once per suite and process (it does not pickle)."""
+    box = List()
+    box.append(rng)
+    return box
+
+
+@njit(cache=True)
+def _measure_compiled(generator, t, eta, nu, nu_dot, have_nu_dot, table, codes, windows, constants, which, values):
+    """:meth:`SensorSuite._measure_readable`, compiled: the same draws from the suite's
+    generator (``generator[0]``, see :func:`_generator_box`) in the same order, the same
+    arithmetic in the same order. ``constants`` is (surface pressure
+    Pa, water density kg/m³, GPS cut-off depth m). Writes each sample taken into ``which``
+    (its model) and ``values`` (its value; the DVL's error) and returns their count; the
+    DVL's sample and every sample's delivery are the caller's. When an IMU is due and
+    ``have_nu_dot`` is False, it returns −1 − that IMU's index before changing anything."""
+    if not have_nu_dot:
+        for i in range(table.shape[0]):
+            if codes[i, KIND] == _IMU and t + 1e-12 >= table[i, NEXT_T]:
+                return -1 - i
+    rng = generator[0]
+    surface_pa, density, gps_max_depth = constants[0], constants[1], constants[2]
+    due = t + 1e-12
+    count = 0
+    error = np.empty(3)
+    for i in range(table.shape[0]):
+        row = table[i]
+        if due < row[NEXT_T]:
+            continue
+        row[NEXT_T] = max(row[NEXT_T] + row[PERIOD], t + row[HALF_PERIOD])
+        n = codes[i, DIM]
+        if codes[i, HAS_WALK] and not math.isnan(row[LAST_T]):
+            root = math.sqrt(t - row[LAST_T])
+            step = rng.standard_normal(n)
+            for j in range(n):
+                row[BIAS + j] = row[BIAS + j] + row[WALK + j] * root * step[j]
+        row[LAST_T] = t
+        if row[DROPOUT_P] > 0.0 and rng.random() < row[DROPOUT_P]:
+            continue
+        noise = rng.standard_normal(n)
+        for j in range(n):
+            error[j] = row[BIAS + j] + row[SIGMA + j] * noise[j]
+        dropped = False
+        for w in range(codes[i, WINDOWS]):
+            if windows[i, w, 0] <= t < windows[i, w, 1]:
+                dropped = True
+        kind = codes[i, KIND]
+        if kind == _DVL:
+            for j in range(3):
+                values[count, j] = error[j]
+        elif dropped or (kind == _GPS and eta[2] > gps_max_depth):
+            continue
+        elif kind == _PRESSURE:
+            values[count, 0] = surface_pa + density * GRAVITY * eta[2] + error[0]
+        elif kind == _AHRS:
+            for j in range(3):  # ssa_array, angle by angle
+                wrapped = np.mod(eta[3 + j] + error[j] + np.pi, 2.0 * np.pi)
+                if wrapped == 0.0:
+                    wrapped = 2.0 * np.pi
+                values[count, j] = wrapped - np.pi
+        elif kind == _GYRO:
+            for j in range(3):
+                values[count, j] = nu[3 + j] + error[j]
+        elif kind == _IMU:
+            force = _specific_force(eta, nu, nu_dot, row[POSITION : POSITION + 3])
+            for j in range(3):
+                values[count, j] = force[j] + error[j]
+        else:  # USBL (3) and GPS (2): the position
+            for j in range(n):
+                values[count, j] = eta[j] + error[j]
+        which[count] = i
+        count += 1
+    return count
 
 
 # The rotation-vector maps of drivers.mavlink.hil, here too because sitl imports no

@@ -5,12 +5,17 @@ steady thrust its curve gives (saturating at the curve's ends: the plant cannot 
 more than a real T200 gives); the thrust then follows that steady value with a first-order
 lag of the thruster's time constant, stepped exactly over each plant step. The body wrench is
 B times the mean thrust over the step.
+
+:meth:`ThrusterBank.step` is one compiled call (:func:`_step_compiled`); the readable NumPy
+step (``ThrusterBank(layout, compiled=False)``) is its twin, held equal bit for bit by
+tests/sitl/test_thrusters.py (numba's ``np.interp`` and ``np.dot`` are NumPy's algorithms).
 """
 
 from __future__ import annotations
 
 
 import numpy as np
+from numba import njit
 
 from autopilot.allocation.effectiveness import ThrusterLayout
 from autopilot.errors import AuvbridgeError
@@ -22,7 +27,7 @@ class ThrusterError(AuvbridgeError, ValueError):
 
 
 class ThrusterBank:
-    def __init__(self, layout: ThrusterLayout):
+    def __init__(self, layout: ThrusterLayout, *, compiled: bool = True):
         missing = [t.name for t in layout.thrusters if t.curve is None]
         if missing:
             raise ThrusterError(f"thrusters without a thrust curve cannot be simulated: {', '.join(missing)}")
@@ -35,6 +40,17 @@ class ThrusterBank:
         self.thrust_n = np.zeros(layout.n)  # the lagged thrust now
         self._B = np.ascontiguousarray(layout.B)
         self._dt = None
+        self.compiled = compiled
+        # the curves as the compiled step reads them: each thruster's row in one padded table
+        unique = list({id(c): c for c in self.curves}.values())
+        size = max(len(c.pwm_us) for c in unique)
+        self._curve_of = np.array([next(j for j, u in enumerate(unique) if u is c) for c in self.curves], dtype=np.int64)
+        self._curve_pwm = np.zeros((len(unique), size))
+        self._curve_thrust = np.zeros((len(unique), size))
+        self._curve_sizes = np.array([len(c.pwm_us) for c in unique], dtype=np.int64)
+        for j, c in enumerate(unique):
+            self._curve_pwm[j, : len(c.pwm_us)] = c.pwm_us
+            self._curve_thrust[j, : len(c.pwm_us)] = c.thrust_n
 
     def steady_thrust(self, pwm_wire_us: np.ndarray) -> np.ndarray:
         """The steady thrust (N) each thruster makes for its wire command (reversal undone)."""
@@ -57,6 +73,18 @@ class ThrusterBank:
         """Advance the thrusters over ``dt`` under the held wire commands; returns the body
         wrench (6,) of the mean thrust over the step."""
         pwm = np.asarray(pwm_wire_us, dtype=np.float64)
+        if not self.compiled:
+            return self._step_readable(pwm, dt)
+        decay, mean_gap = self._lag_factors(dt)
+        if pwm.shape == (self.layout.n,):
+            result = _step_compiled(pwm, self.neutral, self.sign, self._curve_of, self._curve_pwm, self._curve_thrust, self._curve_sizes,
+                                    decay, mean_gap, self.thrust_n, self._B)
+            if result is not None:
+                self.thrust_n, wrench = result
+                return wrench
+        raise ThrusterError(f"need {self.layout.n} finite PWM commands, got {pwm.tolist()}")
+
+    def _step_readable(self, pwm: np.ndarray, dt: float) -> np.ndarray:
         if pwm.shape != (self.layout.n,) or not all_finite(pwm):
             raise ThrusterError(f"need {self.layout.n} finite PWM commands, got {pwm.tolist()}")
         target = self.steady_thrust(pwm)
@@ -65,3 +93,25 @@ class ThrusterBank:
         mean = target + gap * mean_gap
         self.thrust_n = target + gap * decay
         return self._B @ mean
+
+
+@njit(cache=True)
+def _step_compiled(pwm_wire, neutral, sign, curve_of, curve_pwm, curve_thrust, curve_sizes, decay, mean_gap, thrust_now, B):
+    """:meth:`ThrusterBank._step_readable`, compiled, the same arithmetic in the same order:
+    (the thrust after the step (n,), the body wrench (6,)), or None for a command that is
+    not finite."""
+    n = pwm_wire.shape[0]
+    thrust_next = np.empty(n)
+    mean = np.empty(n)
+    for i in range(n):
+        if not np.isfinite(pwm_wire[i]):
+            return None
+    for i in range(n):
+        pwm = neutral[i] + sign[i] * (pwm_wire[i] - neutral[i])
+        c = curve_of[i]
+        size = curve_sizes[c]
+        target = np.interp(pwm, curve_pwm[c, :size], curve_thrust[c, :size])
+        gap = thrust_now[i] - target
+        mean[i] = target + gap * mean_gap[i]
+        thrust_next[i] = target + gap * decay[i]
+    return thrust_next, np.dot(B, mean)

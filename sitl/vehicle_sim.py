@@ -95,11 +95,24 @@ class SimulatedVehicle:
 
     def sense(self) -> list[Sample]:
         """Measure the true state now; the samples whose delivery time has come."""
-        if self.suite is None:
-            return []
-        t = self.t
-        self.suite.measure(t, self.plant.eta_ned, self.plant.nu_body, self._nu_dot_now)  # ν̇ only when an IMU is due
-        return self.suite.deliver(t)
+        self.measure()
+        return self.deliver()
+
+    def measure(self) -> None:
+        """:meth:`sense`'s first half: every sample due now taken from the true state."""
+        if self.suite is not None:
+            self.suite.measure(self.t, self.plant.eta_ned, self.plant.nu_body, self._nu_dot_now)  # ν̇ only when an IMU is due
+
+    def deliver(self) -> list[Sample]:
+        """:meth:`sense`'s second half: the samples whose delivery time has come."""
+        return [] if self.suite is None else self.suite.deliver(self.t)
+
+    @property
+    def measures_late(self) -> bool:
+        """Whether every sensor's latency is at least half a step: then nothing measured at
+        a step is delivered at that step, so :meth:`measure` may follow :meth:`deliver`
+        (after the frame is out, while the autopilot works) with the same samples."""
+        return self.suite is not None and all(m.latency_s >= 0.5 * self.step_s for m in self.suite.models)
 
     def actuate(self, *, tau_body: np.ndarray | None = None, pwm_wire_us: np.ndarray | None = None) -> np.ndarray:
         """The wrench on the plant over the coming step: the thrusters' mean wrench for the

@@ -13,7 +13,8 @@ CRC-16-CCITT seeded with ``base_crc`` and split into frames of 7 bytes and a tai
 
 A value goes on the wire as ``dronecan``'s value setter puts it there: cast by its own
 ``transport.cast`` (saturated or truncated, by the field's cast mode) and, for a float16,
-converted by its own ``transport.f16_from_f32`` (libuavcan's rounding), called from here.
+converted by libuavcan's algorithm (its rounding, not IEEE's), compiled here
+(:func:`f16_bits`) and held bit for bit to ``dronecan``'s ``transport.f16_from_f32`` by the tests.
 
 What ``dronecan`` refuses, these refuse: a payload too short for a field, or for the next
 element of a tail array, is a :class:`ValueError`, as it is there. The tests and the fuzz
@@ -179,6 +180,37 @@ def _decode_fields(buf, bitlens, out):
 # ------------------------------------------------------------------------------------------
 # values: DSDL primitives as dronecan reads and writes them
 
+#: float32 bit patterns of libuavcan's float16 conversion: float32's infinity, and float16's
+#: infinity as it stands after the rescaling by 2**-112 (float32 bits 15 << 23)
+_F32_INF_BITS = 255 << 23
+_F16_INF_BITS = 31 << 23
+_F16_RESCALE = 2.0**-112
+
+
+@njit(cache=True)
+def f16_bits(value):
+    """A float (within ±65504, ±inf or NaN, as ``transport.cast`` leaves it) → its float16
+    wire bits, as ``dronecan``'s ``transport.f16_from_f32`` (libuavcan's) computes them:
+    to the nearest float16, a tie away from zero (IEEE's goes to even), 65520 and up to
+    infinity, any NaN to 0x7FFF (the sign kept)."""
+    # dronecan first stores the value as a float32 (struct "=f": round to nearest, as np.float32)
+    u = np.int64(np.float32(value).view(np.uint32))
+    sign = u & 0x80000000
+    u ^= sign
+    if u >= _F32_INF_BITS:  # all exponent bits set: inf, or NaN (any payload)
+        out = 0x7FFF if u > _F32_INF_BITS else 0x7C00
+    else:
+        u &= ~0xFFF
+        # dronecan multiplies in double (exact: a power of two) and stores a float32 again: one
+        # rounding, a float32 product's (libuavcan's); float16's subnormals land on float32's
+        f = np.float32(np.float64(np.uint32(u).view(np.float32)) * _F16_RESCALE)
+        u = np.int64(f.view(np.uint32)) + 0x1000  # dronecan's u -= ~0xFFF
+        if u > _F16_INF_BITS:
+            u = _F16_INF_BITS  # overflowed: infinity
+        out = (u >> 13) & 0xFFFF
+    return out | (sign >> 16)
+
+
 _HALVES = np.arange(1 << 16, dtype=np.uint16)
 #: every float16 bit pattern as dronecan reads it: IEEE half → float, NaNs quiet (their
 #: payload kept), as its float32 arithmetic leaves them
@@ -312,7 +344,7 @@ def _wire_value(ptype, value) -> int:
             raise ValueError(f"an integer field takes an int, got {value!r}")
         return value + (1 << bitlen) if value < 0 else value
     if bitlen == 16:
-        return transport.f16_from_f32(value)
+        return f16_bits(float(value))  # float(): as dronecan's float32 union takes it (an int too)
     if bitlen == 32:
         return struct.unpack("<L", struct.pack("<f", value))[0]
     return struct.unpack("<Q", struct.pack("<d", value))[0]
@@ -371,5 +403,5 @@ def warm_up() -> None:
 
 __all__ = [
     "ESC_STATUS", "ESC_STATUS_LAYOUT", "FlatLayout", "HALF_TO_FLOAT", "RAW_COMMAND", "RAW_COMMAND_LAYOUT", "TailArrayLayout",
-    "decode_esc_status", "decode_flat", "decode_raw_command", "flat_frames", "raw_command_frames", "raw_command_wire", "transfer_crc", "warm_up",
+    "decode_esc_status", "decode_flat", "decode_raw_command", "f16_bits", "flat_frames", "raw_command_frames", "raw_command_wire", "transfer_crc", "warm_up",
 ]  # fmt: skip

@@ -17,6 +17,7 @@ from hypothesis import strategies as st
 
 from autopilot.estimation.samples import AttitudeSample, GyroSample, PressureSample
 from drivers.can.bus import CanFrame
+from drivers.can import fast_dronecan
 from drivers.can.dronecan_codec import (
     AHRS_SOLUTION,
     ESC_STATUS,
@@ -494,3 +495,115 @@ def test_a_transfer_whose_end_never_came_is_dropped_without_raising(steady_clock
         node.decode(sender.encode(node_status(1))[0])
     assert node.counters.transfers == 300
     assert_still_decodes(node)
+
+
+# --------------------------------------------------------------------------------------
+# float16 as dronecan writes it: the compiled conversion, bit for bit
+
+
+def float16_values() -> np.ndarray:
+    """Every finite float16 and ±inf, as float32 (exact)."""
+    halves = np.arange(1 << 16, dtype=np.uint16).view(np.float16)
+    return halves[~np.isnan(halves)].astype(np.float32)
+
+
+def assert_f16_as_dronecans(values) -> None:
+    """The compiled conversion gives ``transport.f16_from_f32``'s bits for each value (floats)."""
+    values = [float(v) for v in values]
+    got = [fast_dronecan.f16_bits(v) for v in values]
+    want = [transport.f16_from_f32(v) for v in values]
+    wrong = [(v.hex(), hex(g), hex(w)) for v, g, w in zip(values, got, want) if g != w]
+    assert not wrong, f"{len(wrong)} of {len(values)} differ (value, ours, dronecan's), first: {wrong[:5]}"
+
+
+def test_float16_bits_are_dronecans_for_every_float16_value():
+    values = float16_values()
+    assert len(values) == (1 << 16) - 2046  # all but the NaNs
+    assert_f16_as_dronecans(values)
+
+
+def test_float16_bits_are_dronecans_for_every_nan():
+    halves = np.arange(1 << 16, dtype=np.uint16)
+    nans = halves.view(np.float16)[np.isnan(halves.view(np.float16))].astype(np.float64)  # every float16 NaN payload, both signs
+    rng = np.random.default_rng(16)
+    # double NaNs whose payload lives only in bits float32 drops, signalling ones, both signs
+    doubles = (np.uint64(0x7FF) << np.uint64(52)) | rng.integers(1, 1 << 52, 200, dtype=np.uint64)
+    doubles[::2] |= np.uint64(1 << 63)
+    values = [*nans, *doubles.view(np.float64), math.nan, -math.nan]
+    assert all(math.isnan(v) for v in values)
+    assert_f16_as_dronecans(values)
+    assert {fast_dronecan.f16_bits(v) for v in values} == {0x7FFF, 0xFFFF}
+
+
+def rounding_probes() -> dict[str, np.ndarray]:
+    """float32s where rounding algorithms part: the finite float16s (sorted, one zero), one
+    float32 ulp either side of each, the midpoints between neighbours and one ulp either side."""
+    finite = float16_values()
+    finite = np.unique(finite[np.isfinite(finite)])
+    mids = ((finite[:-1].astype(np.float64) + finite[1:]) / 2).astype(np.float32)
+    assert np.array_equal(mids.astype(np.float64) * 2, finite[:-1].astype(np.float64) + finite[1:])  # exact: 12 bits
+    down, up = np.float32(-np.inf), np.float32(np.inf)
+    return {"finite": finite, "below": np.nextafter(finite, down), "above": np.nextafter(finite, up), "mids": mids,
+            "mids_below": np.nextafter(mids, down), "mids_above": np.nextafter(mids, up)}
+
+
+def test_float16_bits_are_dronecans_next_to_every_float16_and_its_rounding_midpoints():
+    probes = rounding_probes()
+    assert_f16_as_dronecans(np.concatenate([probes[k] for k in ("below", "above", "mids_below", "mids", "mids_above")]))
+
+
+def test_float16_rounding_is_ieees_but_a_tie_goes_away_from_zero():
+    """What f16_bits's docstring says of dronecan's rounding (held to dronecan above)."""
+    probes = rounding_probes()
+    bits = np.vectorize(fast_dronecan.f16_bits, otypes=[np.int64])
+    for k in ("below", "above", "mids_below", "mids_above"):
+        assert np.array_equal(bits(probes[k].astype(np.float64)), probes[k].astype(np.float16).view(np.uint16)), k
+    finite, mids = probes["finite"], probes["mids"]
+    away = np.where(mids > 0, finite[1:], finite[:-1])
+    assert np.array_equal(bits(mids.astype(np.float64)), away.astype(np.float16).view(np.uint16))
+    assert (mids.astype(np.float16) != away.astype(np.float16)).sum() > 15_000  # IEEE's ties to even: half of them
+
+
+def test_float16_bits_are_dronecans_in_the_subnormal_range():
+    """Below 2**-14 float16 is subnormal and the conversion's product a float32 subnormal;
+    below 2**-25 everything goes to zero. Seeded float32s there, the edges, float32's own
+    subnormals, and doubles float32 rounds to zero or to its smallest subnormal."""
+    rng = np.random.default_rng(14)
+    bits = rng.integers(0, np.float32(2.0**-14).view(np.uint32), 20_000, dtype=np.uint32)
+    bits[::2] |= np.uint32(1 << 31)
+    edges = np.array([2.0**-14, 2.0**-24, 2.0**-25, 3 * 2.0**-26, 2.0**-26, 2.0**-126, 2.0**-149], dtype=np.float32)
+    edges = np.concatenate([edges, np.nextafter(edges, np.float32(0)), np.nextafter(edges, np.float32(1))])
+    f32_subnormals = np.arange(1, 2000, dtype=np.uint32)
+    tiny_doubles = [2.0**-150, np.nextafter(2.0**-150, 1.0), 2.0**-149 * 1.5, 1e-300, 5e-324]
+    values = [*bits.view(np.float32), *edges, *-edges, *f32_subnormals.view(np.float32), *tiny_doubles, *(-v for v in tiny_doubles)]
+    assert_f16_as_dronecans(values)
+
+
+def test_float16_bits_are_dronecans_at_the_top_of_the_range_and_the_saturated_bound():
+    """Every float32 from 65440 (two float16s below 65504) past 65520, where float16 rounds
+    to infinity, and esc.Status's fields: what the saturated cast
+    lets through (at most 65504) and what a truncated one does (infinity)."""
+    top = np.arange(np.float32(65440.0).view(np.uint32), np.float32(65600.0).view(np.uint32), dtype=np.uint32).view(np.float32)
+    assert_f16_as_dronecans([*top, *-top])
+    assert fast_dronecan.f16_bits(65519.99) == 0x7BFF and fast_dronecan.f16_bits(65520.0) == 0x7C00
+    saturated = [t for t in fast_dronecan.ESC_STATUS_LAYOUT.types if t.kind == t.KIND_FLOAT]
+    assert [t.bitlen for t in saturated] == [16, 16, 16] and all(t.cast_mode == t.CAST_MODE_SATURATED for t in saturated)
+    truncated = dronecan.dsdl.PrimitiveType(dronecan.dsdl.PrimitiveType.KIND_FLOAT, 16, dronecan.dsdl.PrimitiveType.CAST_MODE_TRUNCATED)
+    for ptype in (saturated[0], truncated):
+        for v in (65503.99, 65504.0, 65504.01, 65519.99, 65520.0, 1e6, 1e39, 1e300, math.inf, math.nan, 3, 2**80):
+            for x in (v, -v):
+                assert fast_dronecan._wire_value(ptype, x) == transport.f16_from_f32(transport.cast(x, ptype)), (ptype, x)
+
+
+def test_float16_bits_are_dronecans_on_random_float32_bits():
+    """Seeded float32 bit patterns within ±65504 (uniform over patterns, so every binade),
+    doubles between float32 neighbours (rounded to float32 first, to nearest, ties to even,
+    as struct "=f" does), NaN and both zeros."""
+    rng = np.random.default_rng(32)
+    bits = rng.integers(0, np.float32(65504.0).view(np.uint32) + 1, 20_000, dtype=np.uint32)
+    bits |= rng.integers(0, 2, bits.shape[0], dtype=np.uint32) << np.uint32(31)
+    f32 = bits.view(np.float32)[:2000].astype(np.float64)
+    ties = (f32 + np.nextafter(f32.astype(np.float32), np.float32(np.inf)).astype(np.float64)) / 2
+    between = [*ties, *np.nextafter(ties, -np.inf), *np.nextafter(ties, np.inf)]
+    assert_f16_as_dronecans([*bits.view(np.float32), *between, math.nan, 0.0, -0.0])
+    assert fast_dronecan.f16_bits(0.0) == 0 and fast_dronecan.f16_bits(-0.0) == 0x8000

@@ -3,6 +3,8 @@
 - The compiled specific force equals its NumPy twin bit for bit.
 - The simulated vehicle's sensors, with ν̇ computed only when an IMU is due, deliver
   exactly the samples of a suite fed ν̇ every step.
+- A simulator that takes a step's measurements after its frame is out sends the frames,
+  byte for byte, of one that takes them first.
 - The poll-then-sleep policy is bounded: never longer than its bound, not at all while
   answers come slowly, again once they come fast.
 - A step profile's stages add up to the loop's time up to its last step (injected clock).
@@ -67,6 +69,48 @@ def test_sensors_with_nu_dot_on_demand_deliver_what_an_eager_suite_delivers():
         delivered += len(got)
         vehicle.advance(vehicle.actuate(pwm_wire_us=pwm))
     assert delivered > 3 * 50  # the IMU alone delivers 50 a second: the comparison saw samples
+
+
+def _frames(scenario, *, late: bool, steps: int) -> list[bytes]:
+    """The datagrams a simulator sends over ``steps`` lockstep steps under one fixed sweep of
+    commands, its measurements taken before each frame or after it (``late``), as
+    :meth:`Simulator.run_lockstep` takes them; a real socket on loopback receives them."""
+    import socket
+
+    from drivers.sim import Simulator
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as receiver:
+        receiver.bind(("127.0.0.1", 0))
+        sim = Simulator(scenario, f"udpout:127.0.0.1:{receiver.getsockname()[1]}")
+        try:
+            n = sim.vehicle.layout.n
+            out = []
+            for k in range(steps):
+                out.append(sim._frame(measured=not late)[1])
+                if late:
+                    sim.vehicle.measure()
+                sweep = 1500.0 + 300.0 * np.sin(0.02 * k + np.arange(n))
+                sim._apply(sweep, True)
+            return out
+        finally:
+            sim.close()
+
+
+def test_measuring_after_the_frame_sends_the_same_frames():
+    scenario = replace(load_scenario("seed-path1-t200"), duration_s=4.0)
+    assert SimulatedVehicle(scenario).measures_late  # every sensor at least half a step late
+    first, late = _frames(scenario, late=False, steps=400), _frames(scenario, late=True, steps=400)
+    assert first == late
+    assert sum(len(d) for d in late) > 400 * 60 and len(set(late)) == len(late)  # frames with samples in them, all different
+
+
+def test_a_sensor_without_latency_is_measured_before_the_frame():
+    from dataclasses import replace as changed
+
+    scenario = load_scenario("seed-path1-t200")
+    sensors = tuple(changed(m, latency_s=0.0) if m.kind == "gyro" else m for m in scenario.estimation.sensors)
+    zero = replace(scenario, estimation=replace(scenario.estimation, sensors=sensors))
+    assert not SimulatedVehicle(zero).measures_late  # its samples are delivered at the step they are taken
 
 
 def test_the_spin_policy_is_bounded_and_backs_off_while_answers_are_slow():

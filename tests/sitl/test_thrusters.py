@@ -355,3 +355,26 @@ def test_slow_circle_is_tracked_through_the_thrusters():
     assert np.abs(error[late, 5]).max() < 2e-3
     # late in the run nothing saturates: the demand is feasible
     assert not result.thrusters.saturated[late].any()
+
+
+@pytest.mark.parametrize("scenario", ["seed-path1-t200", "bluerov2-heavy-survey"])
+def test_the_compiled_step_is_the_readable_one_bit_for_bit(scenario):
+    """Random commands (beyond the curve's ends too), reversed thrusters, per-thruster time
+    constants and curves, changing step sizes: the compiled step gives the readable step's
+    thrust and wrench to the bit."""
+    from sitl.scenario import load_scenario
+
+    specs = list(load_scenario(scenario).vehicle.thrusters)
+    rng = np.random.default_rng(11)
+    specs = [dataclasses.replace(s, reversed=bool(rng.integers(2)), time_constant_s=float(rng.choice([0.0, 0.05, 0.1, 0.3]))) for s in specs]
+    specs[0] = dataclasses.replace(specs[0], curve=dataclasses.replace(specs[0].curve, thrust_n=specs[0].curve.thrust_n * 0.9))
+    layout = ThrusterLayout.from_specs(specs)
+    fast, readable = ThrusterBank(layout), ThrusterBank(layout, compiled=False)
+    assert len(set(id(c) for c in fast.curves)) == 2  # one thruster on a curve of its own
+    for k in range(2000):
+        pwm = rng.uniform(900.0, 2100.0, layout.n) if k % 3 else np.full(layout.n, 1500.0) + rng.normal(0.0, 30.0, layout.n)
+        dt = 0.01 if k % 50 else 0.0025
+        w_fast, w_readable = fast.step(pwm, dt), readable.step(pwm, dt)
+        assert w_fast.tobytes() == w_readable.tobytes(), k
+        assert fast.thrust_n.tobytes() == readable.thrust_n.tobytes(), k
+    assert np.abs(fast.thrust_n).max() > 1.0
