@@ -94,7 +94,9 @@ def _fly(name: str, rate_hz: int, duration_s: float, *, staged: bool):
         c = compiled_stages
         c.wrap(compiled.navigation, "push_many", "push")
         c.wrap(compiled_cycle, "cycle_kernel", "compiled call")
-        c.wrap(compiled._compiled, "run", "filter bookkeeping")  # minus the compiled call, below
+        # the compiled path calls compute (the compiled call inside) and, after the answer, account
+        c.wrap(compiled._compiled, "compute", "filter bookkeeping")  # minus the compiled call, below
+        c.wrap(compiled._compiled, "account", "filter bookkeeping")
         for mode in compiled._modes.values():
             c.wrap(mode, "reference_ahead", "reference (mode)")
     clock = time.perf_counter_ns
@@ -126,6 +128,8 @@ def _fly(name: str, rate_hz: int, duration_s: float, *, staged: bool):
         bookkeeping = compiled_stages.periods["filter bookkeeping"]
         kernel = compiled_stages.periods["compiled call"]
         compiled_stages.periods["filter bookkeeping"] = [b - k for b, k in zip(bookkeeping, kernel)]
+        if min(compiled_stages.periods["filter bookkeeping"]) < -1.0:  # a wrapper that never ran
+            raise AssertionError("the compiled call is not inside the wrapped filter calls: the stage wrappers are out of date")
         used = [sum(v) for v in zip(*(compiled_stages.periods[n] for n in compiled_stages.names if n != "outputs"))]
         compiled_stages.periods["outputs"] = [t - u for t, u in zip(totals["compiled"], used)]
         used = [sum(v) for v in zip(*readable_stages.periods.values())]

@@ -13,7 +13,7 @@ import math
 import numpy as np
 from numba import njit
 
-from autopilot.model.dynamics import SCRATCH_SIZE, state_derivative, state_derivative_into
+from autopilot.model.dynamics import SCRATCH_SIZE, state_derivative, state_derivative_into, state_derivative_trig
 from autopilot.model.integration import rk4_vehicle_step
 from autopilot.model.kinematics import Rzyx
 
@@ -46,6 +46,65 @@ def filter_derivative(x, tau, p):
     out = np.zeros(x.shape[0])
     out[0:12] = state_derivative(x[0:12].copy(), biased_wrench(x, tau), zero_current, p)
     return out
+
+
+@njit(cache=True)
+def _vehicle_derivative_into(x, tau, p, out, scratch, wrench, zero_current):
+    """The vehicle's 12 entries of :func:`filter_derivative` written into ``out[0:12]``
+    (only those), allocation-free, the same arithmetic: ``scratch`` (SCRATCH_SIZE) and
+    ``wrench`` (6) are work space, ``zero_current`` (3) zeros."""
+    if x.shape[0] == N_PLAIN:
+        state_derivative_into(x, tau, zero_current, p, out, scratch)
+        return
+    # biased_wrench, entry by entry: R_zyx as Rzyx computes it, the sums in its order
+    cphi, sphi = math.cos(x[3]), math.sin(x[3])
+    cth, sth = math.cos(x[4]), math.sin(x[4])
+    cpsi, spsi = math.cos(x[5]), math.sin(x[5])
+    r00, r01, r02 = cpsi * cth, -spsi * cphi + cpsi * sth * sphi, spsi * sphi + cpsi * cphi * sth
+    r10, r11, r12 = spsi * cth, cpsi * cphi + sphi * sth * spsi, -cpsi * sphi + sth * spsi * cphi
+    r20, r21, r22 = -sth, cth * sphi, cth * cphi
+    bn, be, bd = x[12], x[13], x[14]
+    for i in range(6):
+        wrench[i] = tau[i]
+    wrench[0] += r00 * bn + r10 * be + r20 * bd
+    wrench[1] += r01 * bn + r11 * be + r21 * bd
+    wrench[2] += r02 * bn + r12 * be + r22 * bd
+    # reads x[0:12], writes out[0:12]; the same six trigonometric values, computed once
+    state_derivative_trig(x, wrench, zero_current, p, out, scratch, cphi, sphi, cth, sth, cpsi, spsi)
+
+
+@njit(cache=True)
+def filter_derivative_into(x, tau, p, out, scratch, wrench, zero_current):
+    """:func:`filter_derivative` written into ``out`` (as long as x), allocation-free, the
+    same arithmetic (:func:`_vehicle_derivative_into`; the bias's derivative is zero). For
+    the loops that evaluate it dozens of times a period."""
+    _vehicle_derivative_into(x, tau, p, out, scratch, wrench, zero_current)
+    for i in range(12, x.shape[0]):
+        out[i] = 0.0
+
+
+@njit(cache=True)
+def model_step_into(x, tau, dt, p, out, k, xt, scratch, wrench, zero_current):
+    """:func:`model_step` written into ``out`` (as x), allocation-free, the same arithmetic;
+    ``k`` (4, 12), ``xt`` (n), ``scratch``, ``wrench`` and ``zero_current`` are work space
+    (:func:`_vehicle_derivative_into`). ``out`` must not be ``x``."""
+    n = x.shape[0]
+    for i in range(n):
+        xt[i] = x[i]
+    _vehicle_derivative_into(xt, tau, p, k[0], scratch, wrench, zero_current)
+    for i in range(12):
+        xt[i] = x[i] + 0.5 * dt * k[0, i]
+    _vehicle_derivative_into(xt, tau, p, k[1], scratch, wrench, zero_current)
+    for i in range(12):
+        xt[i] = x[i] + 0.5 * dt * k[1, i]
+    _vehicle_derivative_into(xt, tau, p, k[2], scratch, wrench, zero_current)
+    for i in range(12):
+        xt[i] = x[i] + dt * k[2, i]
+    _vehicle_derivative_into(xt, tau, p, k[3], scratch, wrench, zero_current)
+    for i in range(n):
+        out[i] = x[i]
+    for i in range(12):
+        out[i] = x[i] + (dt / 6.0) * (k[0, i] + 2.0 * k[1, i] + 2.0 * k[2, i] + k[3, i])
 
 
 @njit(cache=True)
@@ -86,12 +145,15 @@ def linearise(x, tau, p):
     """
     n = x.shape[0]
     A = np.zeros((n, n))  # columns 0-2 stay zero: nothing in the model depends on position
-    f0 = filter_derivative(x, tau, p)
+    scratch, wrench, zero_current = np.empty(SCRATCH_SIZE), np.empty(6), np.zeros(3)
+    f0 = np.empty(n)
+    fp = np.empty(n)
+    filter_derivative_into(x, tau, p, f0, scratch, wrench, zero_current)
     xp = x.copy()
     for j in range(3, n):
         h = 1.5e-8 * max(1.0, abs(x[j]))
         xp[j] = x[j] + h
-        fp = filter_derivative(xp, tau, p)
+        filter_derivative_into(xp, tau, p, fp, scratch, wrench, zero_current)
         xp[j] = x[j]
         for i in range(n):
             A[i, j] = (fp[i] - f0[i]) / h
@@ -154,7 +216,10 @@ def predict_over_inputs(x, in_t, in_tau, lo, hi, t0, t1, max_step, p):
     """x carried from t0 to t1 under the recorded inputs (in_t[i], in_tau[i]) for i in
     [lo, hi), each held until the next, in RK4 steps of at most ``max_step`` that end at
     every input change (the steps the horizon's prediction takes too)."""
+    n = x.shape[0]
     out = x.copy()
+    other = np.empty(n)  # the steps ping-pong between the two (model_step_into's out is not its x)
+    k, xt, scratch, wrench, zero_current = np.empty((4, 12)), np.empty(n), np.empty(SCRATCH_SIZE), np.empty(6), np.zeros(3)
     i = lo
     while i + 1 < hi and in_t[i + 1] <= t0:
         i += 1
@@ -165,7 +230,8 @@ def predict_over_inputs(x, in_t, in_tau, lo, hi, t0, t1, max_step, p):
             end = in_t[i + 1]
         while end - now > 1e-12:
             dt = min(max_step, end - now)
-            out = model_step(out, in_tau[i], dt, p)
+            model_step_into(out, in_tau[i], dt, p, other, k, xt, scratch, wrench, zero_current)
+            out, other = other, out
             now += dt
         now = end
         i += 1

@@ -228,12 +228,15 @@ def state_derivative_into(x, tau, v_c_ned, p, out, scratch):
     terms are computed once and no temporary arrays are made: the plant's step costs four
     of these.
     """
-    cphi = math.cos(x[3])
-    sphi = math.sin(x[3])
-    cth = math.cos(x[4])
-    sth = math.sin(x[4])
-    cpsi = math.cos(x[5])
-    spsi = math.sin(x[5])
+    state_derivative_trig(x, tau, v_c_ned, p, out, scratch, math.cos(x[3]), math.sin(x[3]), math.cos(x[4]), math.sin(x[4]),
+                          math.cos(x[5]), math.sin(x[5]))
+
+
+@njit(cache=True)
+def state_derivative_trig(x, tau, v_c_ned, p, out, scratch, cphi, sphi, cth, sth, cpsi, spsi):
+    """:func:`state_derivative_into` given the cosines and sines of x[3], x[4], x[5] (phi,
+    theta, psi), for a caller that needs them too (the filter's model, which turns its force
+    bias by the same rotation): the same arithmetic on the same values."""
     r00 = cpsi * cth
     r01 = -spsi * cphi + cpsi * sth * sphi
     r02 = spsi * sphi + cpsi * cphi * sth

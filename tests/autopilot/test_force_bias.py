@@ -154,3 +154,24 @@ def test_an_initial_state_of_the_wrong_size_is_refused():
     assert NavigationFilter(MODEL, config, x0=np.r_[X0, 1.0, 2.0, 3.0]).x[12:15].tolist() == [1.0, 2.0, 3.0]
     with pytest.raises(ValueError):
         NavigationFilter(MODEL, config, x0=np.zeros(13))
+
+
+@pytest.mark.parametrize("n", [12, 15])
+def test_the_allocation_free_model_step_is_the_model_step_bit_for_bit(n):
+    """The re-prediction's and the Jacobian's allocation-free derivative and RK4 step (the
+    six trigonometric values shared by the bias's rotation and the derivative) give what
+    filter_derivative and model_step give, to the bit, on 12 and 15 states."""
+    from autopilot.model.dynamics import SCRATCH_SIZE
+
+    p = VehicleModel(load_vehicle("bluerov2-heavy"), "full").packed
+    rng = np.random.default_rng(23)
+    out, step, k, xt = np.empty(n), np.empty(n), np.empty((4, 12)), np.empty(n)
+    scratch, wrench, zero = np.empty(SCRATCH_SIZE), np.empty(6), np.zeros(3)
+    for _ in range(500):
+        x = np.r_[rng.normal(0.0, 3.0, 3), rng.uniform(-1.2, 1.2, 3), rng.normal(0.0, 0.8, 6), rng.normal(0.0, 40.0, n - 12)]
+        tau = rng.normal(0.0, 60.0, 6)
+        dt = float(rng.choice([0.0025, 0.01, 0.02]))
+        kernels.filter_derivative_into(x, tau, p, out, scratch, wrench, zero)
+        assert out.tobytes() == kernels.filter_derivative(x, tau, p).tobytes()
+        kernels.model_step_into(x, tau, dt, p, step, k, xt, scratch, wrench, zero)
+        assert step.tobytes() == kernels.model_step(x, tau, dt, p).tobytes()
