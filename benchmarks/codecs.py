@@ -130,6 +130,7 @@ def hil_frame_decode() -> list[Measurement]:
 def actuator_encode() -> list[Measurement]:
     """HIL_ACTUATOR_CONTROLS built and packed: pymavlink's class against the fast one."""
     from drivers.mavlink.fastcodec import BY_NAME, FAST_CLASSES, pack_fields, warm_up
+    from drivers.mavlink.hil import ActuatorChannels
     from drivers.mavlink.protocol import dialect
 
     warm_up()
@@ -141,10 +142,15 @@ def actuator_encode() -> list[Measurement]:
     layout = BY_NAME["HIL_ACTUATOR_CONTROLS"]
     fields = (1_250_000, controls, 128, 1)
     assert pack_fields(mav, layout, fields) == reference_class(*fields).pack(mav)
+    channels = ActuatorChannels(tuple(range(8)), np.full(8, 1500.0), np.full(8, 400.0))
+    pwm = 1500.0 + 400.0 * np.array(controls[:8])
+    assert channels.pack(mav, 1.25, pwm, armed=True) == reference_class(*channels.fields(1.25, pwm, armed=True)).pack(mav)
     return [
         *_pair("HIL_ACTUATOR_CONTROLS build + pack", lambda: reference_class(*fields).pack(mav), lambda: fast_class(*fields).pack(mav), what="8 thrusters"),
         *_pair("HIL_ACTUATOR_CONTROLS: build + pack / pack its fields", lambda: fast_class(*fields).pack(mav), lambda: pack_fields(mav, layout, fields),
-               what="the fast class against packing the fields (the pilot's answer)"),
+               what="the fast class against packing the fields"),
+        *_pair("the answer from the pulses: fields + pack / one compiled call", lambda: pack_fields(mav, layout, channels.fields(1.25, pwm, armed=True)),
+               lambda: channels.pack(mav, 1.25, pwm, armed=True), what="8 thrusters' pulses to the packet (the pilot's answer: the compiled call)"),
     ]
 
 

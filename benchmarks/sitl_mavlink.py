@@ -47,9 +47,8 @@ def _frames(scenario, law: str):
 
 
 def autopilot_cycle() -> list[Measurement]:
-    from drivers.mavlink.fastcodec import pack_fields
     from drivers.mavlink.frames import FrameDecoder, FrameLane
-    from drivers.mavlink.hil import ACTUATOR_LAYOUT, ActuatorChannels, Origin
+    from drivers.mavlink.hil import ActuatorChannels, Origin
     from drivers.mavlink.parser import DatagramParser
     from drivers.mavlink.protocol import dialect
     from benchmarks.reference_cycle import reference_for
@@ -116,7 +115,7 @@ def autopilot_cycle() -> list[Measurement]:
 
             def answer(pwm_us, armed, tick=tick, sent=sent):
                 begun = clock()
-                sent.append(pack_fields(out_mav, ACTUATOR_LAYOUT, channels.fields(tick, pwm_us, armed=armed)))
+                sent.append(channels.pack(out_mav, tick, pwm_us, armed=armed))  # as the pilot packs its answer
                 sent.append((begun, clock()))
 
             out = autopilot.cycle(tick, link_t=0.0, answer=answer)

@@ -142,27 +142,33 @@ class Simulator:
             return self.neutral.copy()
         return self.channels.pwm_us(command.commands_norm)
 
-    def _frame(self, *, measured: bool = True) -> tuple[int, bytes]:
+    def _frame(self, *, measured: bool = True, first_part=None) -> tuple[int, bytes]:
         """Send the frame of the present step. ``measured`` False: this step's measurements
-        are not taken yet (:meth:`_measure_late` takes them after the frame is out)."""
+        are not taken yet (:meth:`_lockstep_frame` takes them after the frame is out);
+        ``first_part``: the frame's samples, already delivered and made into messages."""
         prof = self.profile
         v = self.vehicle
         t = v.t
-        samples = v.sense() if measured else v.deliver()
-        if prof is not None:
-            prof.lap("sensors")
-        if self.can_sensors is not None:  # on the bus first: they arrive before the frame's tick
-            on_can = [s for s in samples if self.can_sensors.takes(s)]
-            self.can_sensors.publish(on_can)
-            samples = [s for s in samples if not self.can_sensors.takes(s)]
+        if first_part is None:
+            samples = v.sense() if measured else v.deliver()
             if prof is not None:
-                prof.lap("CAN sensors")
+                prof.lap("sensors")
+            if self.can_sensors is not None:  # on the bus first: they arrive before the frame's tick
+                on_can = [s for s in samples if self.can_sensors.takes(s)]
+                self.can_sensors.publish(on_can)
+                samples = [s for s in samples if not self.can_sensors.takes(s)]
+                if prof is not None:
+                    prof.lap("CAN sensors")
         accel = None
         if self.counters.frames % self.truth_every == 0:  # only a frame with the truth message carries it
             accel = specific_force_body(v.eta_ned, v.nu_body, v.nu_dot_body, self._origin)  # at the origin
             if prof is not None:
                 prof.lap("sensors")
-        frame = self.encoder.encode_fields(t, samples, v.eta_ned, v.nu_body, accel)
+        if first_part is None:
+            frame = self.encoder.encode_fields(t, samples, v.eta_ned, v.nu_body, accel)
+        else:
+            self.encoder.remember(t, v.eta_ned, v.nu_body)
+            frame = self.encoder.close_fields(t, first_part, v.eta_ned, v.nu_body, accel)
         if prof is not None:
             prof.lap("encode")
         datagram = self.link.send_many_fields(frame)
@@ -172,6 +178,27 @@ class Simulator:
             prof.lap("record")
         self.counters.frames += 1
         return usec(t), datagram
+
+    def _lockstep_frame(self, late: bool, first_part=None):
+        """One lockstep step's frame out; with ``late`` (every sensor at least half a step
+        late), the step's measurements after it, and the next frame's samples delivered and
+        made into messages (without CAN sensors, which publish at the frame's time): the
+        work off the path from an answer to the next frame. (frame µs, datagram, the next
+        frame's first part or None)."""
+        frame_usec, datagram = self._frame(measured=not late, first_part=first_part)
+        if not late:
+            return frame_usec, datagram, None
+        prof = self.profile
+        v = self.vehicle
+        v.measure()
+        if prof is not None:
+            prof.lap("sensors")
+        if self.can_sensors is not None or self.k >= self.scenario.steps:
+            return frame_usec, datagram, None
+        first_part = self.encoder.sample_fields(v.deliver_next())
+        if prof is not None:
+            prof.lap("encode")
+        return frame_usec, datagram, first_part
 
     def _apply(self, pwm: np.ndarray, armed: bool) -> None:
         prof = self.profile
@@ -226,12 +253,9 @@ class Simulator:
         # with every sensor's latency at least half a step, the step's measurements wait
         # until its frame is out, off the path from an answer to the next frame
         late = self.vehicle.measures_late
+        first_part = None
         for _ in range(self.scenario.steps + 1):
-            frame_usec, datagram = self._frame(measured=not late)
-            if late:
-                self.vehicle.measure()
-                if prof is not None:
-                    prof.lap("sensors")
+            frame_usec, datagram, first_part = self._lockstep_frame(late, first_part)
             if self.link.defer_records:
                 self.link.write_records()
                 if prof is not None:

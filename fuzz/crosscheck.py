@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import struct
 
+import numpy as np
+
 from drivers.mavlink.parser import DatagramParser
 from drivers.mavlink.protocol import dialect
 
@@ -192,6 +194,26 @@ def pack_wire_pair(reference_msg, *, seq: int, system: int, component: int) -> s
     if canonical(spread) != canonical(items):
         raise Mismatch(f"wire_from_fields: {spread!r} != pymavlink's wire order {items!r}")
     return "accepted"
+
+
+def pack_controls_pair(channels, t_s: float, pwm, *, armed: bool, lockstep: bool, seq: int, system: int, component: int) -> str:
+    """The pilot's answer as :meth:`~drivers.mavlink.hil.ActuatorChannels.pack` packs it (one
+    compiled call) against pymavlink's class built from the same fields and packed by
+    pymavlink: the same packet, or both refusing."""
+    results = []
+    for pack in (
+        lambda mav: channels.pack(mav, t_s, pwm, armed=armed, lockstep=lockstep),
+        lambda mav: dialect.MAVLink_hil_actuator_controls_message(*channels.fields(t_s, pwm, armed=armed, lockstep=lockstep)).pack(mav),
+    ):
+        mav = dialect.MAVLink(None, srcSystem=system, srcComponent=component)
+        mav.seq = seq
+        try:
+            with np.errstate(invalid="ignore", over="ignore"):  # infinite pulses are among the inputs
+                results.append(("packet", bytes(pack(mav))))
+        except (struct.error, TypeError, ValueError, OverflowError):
+            results.append(("error", ""))
+    _same("pack_controls", results[0], results[1])
+    return "rejected" if results[1][0] == "error" else "accepted"
 
 
 # ------------------------------------------------------------------------------------------

@@ -501,6 +501,32 @@ def _fast_pack_wire_feed(_state, given) -> Outcome:
     return pack_wire_pair(reference, seq=seq, system=system, component=component)
 
 
+def _pack_controls_input(rng, _state):
+    """Thrusters on distinct channels with their units, pulses at the edges of float32 and
+    beyond (NaN, inf, huge), a stamp from negative to past uint64, the armed and lockstep bits."""
+    from drivers.mavlink.hil import ActuatorChannels
+
+    n = rng.randint(1, 16)
+    channels = ActuatorChannels(tuple(rng.sample(range(16), n)), np.array([rng.uniform(1400.0, 1600.0) for _ in range(n)]),
+                                np.array([rng.choice((400.0, rng.uniform(1e-3, 600.0))) for _ in range(n)]))
+    pwm = np.array([rng.uniform(1000.0, 2000.0) if rng.random() < 0.7 else edge_float_wide(rng) for _ in range(n)])
+    roll = rng.random()
+    t_s = rng.uniform(0.0, 1e5) if roll < 0.8 else rng.choice((0.0, -1e-6, -5.0, 1.8446744073709552e13, 9.3e12, 1e300))
+    return channels, t_s, pwm, rng.random() < 0.5, rng.random() < 0.7, rng.getrandbits(8), inputs.edge_int(rng, "B"), inputs.edge_int(rng, "B")
+
+
+def edge_float_wide(rng) -> float:
+    """A float for a pulse: float32's edges, or a double beyond them."""
+    return inputs.edge_float(rng, "f") if rng.random() < 0.6 else inputs.edge_float(rng, "d")
+
+
+def _pack_controls_feed(_state, given) -> Outcome:
+    from fuzz.crosscheck import pack_controls_pair
+
+    channels, t_s, pwm, armed, lockstep, seq, system, component = given
+    return pack_controls_pair(channels, t_s, pwm, armed=armed, lockstep=lockstep, seq=seq, system=system, component=component)
+
+
 def _raw_command_encode_input(rng, _state):
     return inputs.raw_command_values(rng), rng.randint(1, 127), rng.randint(0, 40), rng.randint(0, 31)
 
@@ -534,6 +560,7 @@ def _fast_targets() -> list[Target]:
                lambda s, p: s.pair.decode_packet(p)),
         Target("fast.mavlink.pack", _pair_setup, _fast_pack_input, _fast_pack_feed),
         Target("fast.mavlink.pack_wire", _pair_setup, _fast_pack_input, _fast_pack_wire_feed),
+        Target("fast.mavlink.pack_controls", lambda: None, _pack_controls_input, _pack_controls_feed),
         Target("fast.dronecan.raw_command_encode", lambda: None, _raw_command_encode_input, _raw_command_encode_feed),
         Target("fast.dronecan.raw_command_decode", lambda: None, lambda rng, _s: inputs.dronecan_payload(rng, RAW),
                lambda _s, p: crosscheck.raw_command_decode(p)),

@@ -71,6 +71,11 @@ class Plant:
         return self._t0 + self._steps * self.step_s
 
     @property
+    def next_t(self) -> float:
+        """:attr:`t` after the next step (the same expression, one step on)."""
+        return self._t0 + (self._steps + 1) * self.step_s
+
+    @property
     def state(self) -> PlantState:
         return PlantState(self.t, self._x[0:6].copy(), self._x[6:12].copy())
 

@@ -107,6 +107,11 @@ class SimulatedVehicle:
         """:meth:`sense`'s second half: the samples whose delivery time has come."""
         return [] if self.suite is None else self.suite.deliver(self.t)
 
+    def deliver_next(self) -> list[Sample]:
+        """What :meth:`deliver` will give after the next step, taken now: with
+        :attr:`measures_late`, everything delivered then was measured by now."""
+        return [] if self.suite is None else self.suite.deliver(wire_time(self.plant.next_t))
+
     @property
     def measures_late(self) -> bool:
         """Whether every sensor's latency is at least half a step: then nothing measured at

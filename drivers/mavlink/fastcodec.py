@@ -57,6 +57,7 @@ MAX_FRAMES = 64
 
 #: the dialect is generated for MAVLink 2 (pymavlink's pack asks it on every call)
 _WIRE_V2 = float(dialect.WIRE_PROTOCOL_VERSION) == 2.0
+WIRE_V2 = _WIRE_V2  # (public: the answer's compiled pack asks it too)
 _header_struct = struct.Struct("<BBBBBBBHB")
 _crc_struct = struct.Struct("<H")
 
@@ -382,6 +383,71 @@ def pack_fields(mav, layout: Layout, fields) -> bytes:
     return FAST_CLASSES[layout.name](*fields).pack(mav) if packet is None else packet
 
 
+# ------------------------------------------------------------------------------------------
+# the pilot's answer, packed in one compiled call
+
+
+def _controls_layout(layout: Layout) -> tuple[int, int, int, int, int]:
+    """HIL_ACTUATOR_CONTROLS's payload offsets (time_usec, flags, controls, mode) and the
+    number of controls, from pymavlink's generated class; TypeError if its wire layout is
+    not the one :func:`pack_controls` writes (uint64, uint64, float[n], uint8)."""
+    codes = _wire_codes(layout.cls)
+    expected = [("time_usec", ("Q", 1)), ("flags", ("Q", 1)), ("controls", ("f", 16)), ("mode", ("B", 1))]
+    got = [(name, codes[name]) for name, _count in layout.wire]
+    if got != expected:
+        raise TypeError(f"HIL_ACTUATOR_CONTROLS's wire layout is {got}; pack_controls writes {expected}")
+    return 0, 8, 16, 16 + 4 * 16, 16
+
+
+CONTROLS_AT = _controls_layout(BY_NAME["HIL_ACTUATOR_CONTROLS"])
+
+
+@njit(cache=True)
+def _put_uint(buf, at, value, nbytes):
+    for b in range(nbytes):
+        buf[at + b] = (value >> (8 * b)) & 0xFF
+
+
+@njit(cache=True)
+def pack_controls(pwm, index, neutral, half_range, time_usec, flags, mode, header, msg_id, crc_extra, at, out):
+    """The unsigned MAVLink 2 HIL_ACTUATOR_CONTROLS packet pymavlink's ``pack`` writes for
+    the thrusters' pulses ``pwm`` (n,) µs: thruster i's ``(pwm − neutral) / half_range`` on
+    control ``index[i]`` (NaN sent as 0, as :meth:`~drivers.mavlink.hil.ActuatorChannels.controls`
+    sends it), the others 0, each a float32 as ``struct`` rounds it. ``header`` is (seq,
+    system, component); ``at`` :data:`CONTROLS_AT`; ``out`` (uint8, at least the full
+    packet) takes the packet. Returns its length, or −1 for a control float32 cannot hold
+    (pymavlink's ``struct`` refuses it)."""
+    t_at, flags_at, controls_at, mode_at, n_controls = at[0], at[1], at[2], at[3], at[4]
+    size = mode_at + 1
+    payload = 10  # after the header
+    for i in range(size):
+        out[payload + i] = 0
+    _put_uint(out, payload + t_at, time_usec, 8)
+    _put_uint(out, payload + flags_at, flags, 8)
+    for i in range(pwm.shape[0]):
+        v = (pwm[i] - neutral[i]) / half_range[i]
+        if v != v:
+            v = 0.0
+        if abs(v) > 3.4028234663852886e38:
+            return -1
+        _put_uint(out, payload + controls_at + 4 * index[i], np.int64(np.float32(v).view(np.uint32)), 4)
+    out[payload + mode_at] = mode
+    plen = size
+    while plen > 1 and out[payload + plen - 1] == 0:  # MAVLink 2 drops trailing zeros, keeping one byte
+        plen -= 1
+    out[0] = 0xFD
+    out[1] = plen
+    out[2] = 0
+    out[3] = 0
+    out[4] = header[0]
+    out[5] = header[1]
+    out[6] = header[2]
+    _put_uint(out, 7, msg_id, 3)
+    crc = x25_crc(out, 1, payload + plen, crc_extra)
+    _put_uint(out, payload + plen, crc, 2)
+    return payload + plen + CRC_LEN
+
+
 #: name → a subclass of the dialect's class whose ``pack`` is the fast encoder
 FAST_CLASSES: dict[str, type] = {
     layout.name: type(f"Fast{layout.cls.__name__}", (layout.cls,), {"pack": _fast_pack, "_fast_layout": layout, "__doc__": layout.cls.__doc__})
@@ -395,6 +461,6 @@ def fast_message(name: str, *args, **kwargs):
 
 
 __all__ = [
-    "BY_NAME", "FAST_CLASSES", "HOT_MESSAGES", "LAYOUTS", "Layout", "MAX_FRAMES", "PrefixDecoder", "decode_packet", "fast_message",
-    "pack_fields", "pack_wire", "scan_whole", "unpack_frame", "packet_crc", "scan_frames", "warm_up", "x25_crc",
+    "BY_NAME", "CONTROLS_AT", "FAST_CLASSES", "HOT_MESSAGES", "LAYOUTS", "Layout", "MAX_FRAMES", "PrefixDecoder", "decode_packet", "fast_message",
+    "pack_controls", "pack_fields", "pack_wire", "scan_whole", "unpack_frame", "packet_crc", "scan_frames", "warm_up", "x25_crc",
 ]  # fmt: skip

@@ -193,7 +193,18 @@ class FrameEncoder:
     ) -> list[tuple]:
         """:meth:`encode`'s frame as (layout, field values) pairs, for a link's
         ``send_many_fields`` (which packs them without building the messages)."""
+        self.remember(t_s, eta_ned, nu_body)
+        return self.close_fields(t_s, self.sample_fields(samples), eta_ned, nu_body, specific_force_body)
+
+    def remember(self, t_s: float, eta_ned: np.ndarray, nu_body: np.ndarray) -> None:
+        """The truth at ``t_s`` (a frame's time), kept for the samples measured then."""
         self._remember(t_s, eta_ned, nu_body)
+
+    def sample_fields(self, samples: list[Sample]) -> "SampleFields":
+        """A frame's first part: its samples' messages, and the HIL_SENSOR fields they fill.
+        It needs the truth of the samples' measurement times only, so a simulator whose
+        samples all arrive a step or more after they are measured can make it before the
+        frame's own time (:meth:`close_fields` then finishes the frame)."""
         out = []
         pressure = gyro = accel = None
         for sample in samples:
@@ -222,13 +233,35 @@ class FrameEncoder:
                 out.append((ATTITUDE_LAYOUT, (int(round(sample.t * 1e3)), phi, theta, psi, p, q, r)))
             else:
                 raise FrameError(f"no HIL message for {type(sample).__name__}")
+        return SampleFields(out, pressure, gyro, accel)
+
+    def close_fields(
+        self, t_s: float, part: "SampleFields", eta_ned: np.ndarray, nu_body: np.ndarray, specific_force_body: np.ndarray | None = None
+    ) -> list[tuple]:
+        """The frame at ``t_s`` from its first part (:meth:`sample_fields`) and the truth
+        now (given to :meth:`remember` first): the truth message when due, and the closing
+        HIL_SENSOR."""
+        out = list(part.messages)
         if self._frames % self.truth_every == 0:
             out.append((TRUTH_LAYOUT, hil_state_quaternion_fields(t_s, eta_ned, nu_body, self.origin, specific_force_body)))
         self._frames += 1
         phi, theta, psi = np.asarray(eta_ned[3:6], dtype=np.float64).tolist()
         mag = Rzyx(phi, theta, psi).T @ EARTH_FIELD_NED_GAUSS
-        out.append((hil.SENSOR_LAYOUT, hil.hil_sensor_fields(t_s, specific_force_body=accel, rates_body=gyro, mag_body_gauss=mag, pressure_pa=pressure)))
+        out.append((hil.SENSOR_LAYOUT, hil.hil_sensor_fields(t_s, specific_force_body=part.accel, rates_body=part.gyro, mag_body_gauss=mag,
+                                                             pressure_pa=part.pressure)))
         return out
+
+
+@dataclass(frozen=True)
+class SampleFields:
+    """A frame's samples as :meth:`FrameEncoder.sample_fields` gives them: the messages
+    (layout, field values) that come before the truth, and the pressure (Pa), gyro (rad/s)
+    and accelerometer (m/s²) values HIL_SENSOR carries (None: not fresh)."""
+
+    messages: list
+    pressure: float | None
+    gyro: np.ndarray | None
+    accel: np.ndarray | None
 
 
 @dataclass

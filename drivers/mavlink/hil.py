@@ -32,6 +32,7 @@ import numpy as np
 
 from autopilot.errors import ConfigError
 from autopilot.estimation.samples import DvlSample, GpsSample, GyroSample, ImuSample, PressureSample, UsblSample
+from drivers.mavlink import fastcodec
 from drivers.mavlink.fastcodec import BY_NAME, FAST_CLASSES
 from drivers.mavlink.protocol import dialect
 
@@ -48,6 +49,7 @@ SENSOR_LAYOUT = BY_NAME["HIL_SENSOR"]
 DELTA_LAYOUT = BY_NAME["VISION_POSITION_DELTA"]
 ESTIMATE_LAYOUT = BY_NAME["VISION_POSITION_ESTIMATE"]
 GPS_LAYOUT = BY_NAME["HIL_GPS"]
+_CONTROLS_AT = np.array(fastcodec.CONTROLS_AT, dtype=np.int64)
 
 # HIL_SENSOR fields_updated bits (MAVLink common.xml, HIL_SENSOR_UPDATED_FLAGS)
 ACCEL_BITS = 0b111
@@ -340,6 +342,17 @@ class ActuatorChannels:
         curves = [t.curve for t in layout.thrusters]
         return cls(tuple(index), np.array([c.neutral_pwm_us for c in curves]), np.array([c.half_range_us for c in curves]))
 
+    def __post_init__(self) -> None:
+        # the compiled pack's inputs: the channels as an array, a buffer for the packet
+        object.__setattr__(self, "_index", np.array(self.index, dtype=np.int64))
+        object.__setattr__(self, "_buffer", np.zeros(fastcodec.HEADER_LEN + ACTUATOR_LAYOUT.size + fastcodec.CRC_LEN, dtype=np.uint8))
+        object.__setattr__(self, "_header", np.zeros(3, dtype=np.int64))  # (seq, system, component) of the packet being packed
+
+    def _header_of(self, mav) -> np.ndarray:
+        header = self._header
+        header[0], header[1], header[2] = mav.seq, mav.srcSystem, mav.srcComponent
+        return header
+
     @property
     def n(self) -> int:
         return len(self.index)
@@ -365,6 +378,23 @@ class ActuatorChannels:
     def message(self, t_s: float, pwm_us: np.ndarray, *, armed: bool, lockstep: bool = True):
         """HIL_ACTUATOR_CONTROLS at ``t_s`` for the thrusters' PWM µs (n,)."""
         return _HIL_ACTUATOR_CONTROLS(*self.fields(t_s, pwm_us, armed=armed, lockstep=lockstep))
+
+    def pack(self, mav, t_s: float, pwm_us: np.ndarray, *, armed: bool, lockstep: bool = True) -> bytes:
+        """:meth:`message` packed by ``mav`` (with its sequence, system and component), as
+        pymavlink packs it: in one compiled call (:func:`~drivers.mavlink.fastcodec.pack_controls`)
+        for an unsigned MAVLink 2 packet with a stamp uint64 holds, else through :meth:`fields`
+        (which refuses what pymavlink refuses)."""
+        pwm = np.asarray(pwm_us, dtype=np.float64)
+        time_usec = usec(t_s)
+        if pwm.shape == (self.n,) and 0 <= time_usec < 1 << 63 and not mav.signing.sign_outgoing and fastcodec.WIRE_V2:
+            length = fastcodec.pack_controls(
+                pwm, self._index, self.neutral_pwm_us, self.half_range_us, time_usec, LOCKSTEP_FLAG if lockstep else 0,
+                dialect.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0, self._header_of(mav),
+                ACTUATOR_LAYOUT.msg_id, ACTUATOR_LAYOUT.crc_extra, _CONTROLS_AT, self._buffer,
+            )
+            if length > 0:
+                return self._buffer[:length].tobytes()
+        return fastcodec.pack_fields(mav, ACTUATOR_LAYOUT, self.fields(t_s, pwm_us, armed=armed, lockstep=lockstep))
 
     def fields(self, t_s: float, pwm_us: np.ndarray, *, armed: bool, lockstep: bool = True) -> tuple:
         """:meth:`message`'s field values, in its constructor's order (for a link's

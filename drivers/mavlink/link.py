@@ -267,6 +267,17 @@ class UdpLink:
             return None
         return self.send_bytes(packet)
 
+    def send_packed(self, packet: bytes) -> bytes | None:
+        """Send a packet already packed with this link's protocol object (``mav``: its
+        sequence, system and component, e.g. by
+        :meth:`~drivers.mavlink.hil.ActuatorChannels.pack`); as :meth:`send`, the sequence
+        moves on."""
+        self.mav.seq = (self.mav.seq + 1) % 256
+        if self.peer is None:
+            self.counters.no_peer += 1
+            return None
+        return self.send_bytes(packet)
+
     def send_many(self, messages) -> bytes | None:
         """Pack ``messages`` into one datagram (MAVLink over UDP may carry several packets
         in one; a lockstep frame then arrives whole and in order)."""

@@ -69,6 +69,11 @@ class OfflineLink:
         self.mav.seq = (self.mav.seq + 1) % 256
         return self.send_bytes(packet)
 
+    def send_packed(self, packet: bytes) -> bytes:
+        """As :meth:`drivers.mavlink.link.UdpLink.send_packed`."""
+        self.mav.seq = (self.mav.seq + 1) % 256
+        return self.send_bytes(packet)
+
     def send_bytes(self, packet: bytes) -> bytes:
         self.sent.append(bytes(packet))
         self.counters.sent += 1

@@ -39,7 +39,7 @@ from autopilot.loop import Autopilot, Event, Mode
 from autopilot.timebase import usec
 from drivers.mavlink.frames import FrameDecoder, FrameLane, LaneFrame
 from drivers.mavlink.gcs import GroundStationServer
-from drivers.mavlink.hil import ACTUATOR_LAYOUT, ActuatorChannels, Origin, hil_actuator_controls
+from drivers.mavlink.hil import ActuatorChannels, Origin, hil_actuator_controls
 from drivers.mavlink.link import SpinPolicy, StepProfile, UdpLink
 from drivers.mavlink.protocol import SIM_SYSTEM_ID, VEHICLE_SYSTEM_ID, dialect
 from drivers.mavlink.tlog import TlogWriter
@@ -300,7 +300,7 @@ class Pilot:
         their channels (none without actuators). The packet sent, or None."""
         if pwm_us is None:
             return self._send_hil(hil_actuator_controls(tick, np.zeros(0), armed=armed, lockstep=True))
-        packet = self.hil.send_fields(ACTUATOR_LAYOUT, self.hil_channels.fields(tick, pwm_us, armed=armed, lockstep=True))
+        packet = self.hil.send_packed(self.hil_channels.pack(self.hil.mav, tick, pwm_us, armed=armed, lockstep=True))
         self._said("hil", packet)
         return packet
 

@@ -28,6 +28,7 @@ SLICE = {
     "fast.mavlink.decode_packet_unread": 2000,
     "fast.mavlink.pack": 2000,
     "fast.mavlink.pack_wire": 2000,
+    "fast.mavlink.pack_controls": 2000,
     "fast.dronecan.raw_command_encode": 2000,
     "fast.dronecan.raw_command_decode": 2000,
     "fast.dronecan.esc_status_decode": 2000,
@@ -232,15 +233,17 @@ def test_the_fast_path_can_be_switched_off_on_a_live_parser():
 
 
 def test_the_pilots_answer_packs_from_its_wire_items_as_pymavlink_packs_the_message():
-    """The pilot sends HIL_ACTUATOR_CONTROLS from its fields (``ActuatorChannels.fields``,
-    ``send_fields``, no message built): the bytes of pymavlink's own class packing the same fields, channels
-    honoured (thruster i on its channel), NaN as 0; and pymavlink's signed packet when the
-    link signs."""
+    """The pilot sends HIL_ACTUATOR_CONTROLS packed in one compiled call
+    (``ActuatorChannels.pack``; before, from its fields with ``send_fields``), no message built:
+    both give the bytes of pymavlink's own class packing the same fields, channels honoured
+    (thruster i on its channel), NaN as 0, the trailing zeros cut; and pymavlink's signed
+    packet when the link signs."""
     from drivers.pilot.links import OfflineLink
 
     channels = hil.ActuatorChannels((2, 0, 7), np.array([1500.0, 1500.0, 1490.0]), np.array([400.0, 400.0, 410.0]))
     rng = np.random.default_rng(5)
     link = OfflineLink(system_id=1, component_id=1)
+    compiled = OfflineLink(system_id=1, component_id=1)
     mav = dialect.MAVLink(None, srcSystem=1, srcComponent=1)
     for k in range(300):  # the sequence wraps
         pwm = rng.uniform(1100.0, 1900.0, 3)
@@ -248,17 +251,26 @@ def test_the_pilots_answer_packs_from_its_wire_items_as_pymavlink_packs_the_mess
             pwm[1] = np.nan
         armed = bool(k % 2)
         sent = link.send_fields(hil.ACTUATOR_LAYOUT, channels.fields(0.01 * k, pwm, armed=armed))
+        packed = channels.pack(compiled.mav, 0.01 * k, pwm, armed=armed, lockstep=k % 5 != 0)  # the compiled pack
+        assert compiled.send_packed(packed) == packed
         controls = [0.0] * 16
         for i, c in enumerate((2, 0, 7)):
             controls[c] = 0.0 if np.isnan(pwm[i]) else float((pwm[i] - channels.neutral_pwm_us[i]) / channels.half_range_us[i])
         reference = dialect.MAVLink_hil_actuator_controls_message(
             int(round(0.01 * k * 1e6)), controls, dialect.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0, hil.LOCKSTEP_FLAG)
         assert sent == reference.pack(mav), k
+        reference.flags = hil.LOCKSTEP_FLAG if k % 5 != 0 else 0
+        assert packed == reference.pack(mav), k  # the same sequence: the compiled pack's link moves with this one
         mav.seq = (mav.seq + 1) % 256
-    assert link.mav.seq == 300 % 256 and len(link.sent) == 300
+    assert link.mav.seq == compiled.mav.seq == 300 % 256 and len(link.sent) == len(compiled.sent) == 300
+    # all neutral, disarmed, not lockstep: the payload is all zeros but the stamp, and MAVLink 2 cuts it
+    neutral = channels.pack(compiled.mav, 0.0, channels.neutral_pwm_us, armed=False, lockstep=False)
+    assert neutral == dialect.MAVLink_hil_actuator_controls_message(0, [0.0] * 16, 0, 0).pack(mav)  # mav's sequence is the link's
+    assert neutral[1] == 1  # one payload byte kept
     signer = OfflineLink(system_id=1, component_id=1)
     signer.mav.signing.secret_key = bytes(32)
     signer.mav.signing.sign_outgoing = True
     signer.mav.signing.timestamp = 99
     packet = signer.send_fields(hil.ACTUATOR_LAYOUT, channels.fields(1.0, np.full(3, 1600.0), armed=True))
     assert packet[2] == dialect.MAVLINK_IFLAG_SIGNED
+    assert channels.pack(signer.mav, 1.0, np.full(3, 1600.0), armed=True)[2] == dialect.MAVLINK_IFLAG_SIGNED  # pymavlink's, signed

@@ -3,8 +3,9 @@
 - The compiled specific force equals its NumPy twin bit for bit.
 - The simulated vehicle's sensors, with ν̇ computed only when an IMU is due, deliver
   exactly the samples of a suite fed ν̇ every step.
-- A simulator that takes a step's measurements after its frame is out sends the frames,
-  byte for byte, of one that takes them first.
+- A simulator that takes a step's measurements after its frame is out, and makes the next
+  frame's sample messages then, sends the frames, byte for byte, of one that does it all
+  before each frame.
 - The poll-then-sleep policy is bounded: never longer than its bound, not at all while
   answers come slowly, again once they come fast.
 - A step profile's stages add up to the loop's time up to its last step (injected clock).
@@ -73,8 +74,9 @@ def test_sensors_with_nu_dot_on_demand_deliver_what_an_eager_suite_delivers():
 
 def _frames(scenario, *, late: bool, steps: int) -> list[bytes]:
     """The datagrams a simulator sends over ``steps`` lockstep steps under one fixed sweep of
-    commands, its measurements taken before each frame or after it (``late``), as
-    :meth:`Simulator.run_lockstep` takes them; a real socket on loopback receives them."""
+    commands: its measurements taken before each frame, or (``late``) after it, with the next
+    frame's samples made into messages then, as :meth:`Simulator.run_lockstep` does; a real
+    socket on loopback receives them."""
     import socket
 
     from drivers.sim import Simulator
@@ -85,10 +87,13 @@ def _frames(scenario, *, late: bool, steps: int) -> list[bytes]:
         try:
             n = sim.vehicle.layout.n
             out = []
+            first_part = None
             for k in range(steps):
-                out.append(sim._frame(measured=not late)[1])
                 if late:
-                    sim.vehicle.measure()
+                    _, datagram, first_part = sim._lockstep_frame(True, first_part)
+                else:
+                    datagram = sim._frame()[1]
+                out.append(datagram)
                 sweep = 1500.0 + 300.0 * np.sin(0.02 * k + np.arange(n))
                 sim._apply(sweep, True)
             return out
