@@ -111,7 +111,7 @@ def hil_frame_decode() -> list[Measurement]:
                 for msg in parser.parse(datagram):
                     decoder.decode(msg)
             elif decoder.accept_tick(frame.sensor_time_usec):
-                lane.sensor_rows(frame.sensor_items)
+                lane.sensor_rows(frame)
 
         return run, lane, runs
 

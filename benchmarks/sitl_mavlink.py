@@ -102,7 +102,7 @@ def autopilot_cycle() -> list[Measurement]:
                 if len(frame.rows):
                     autopilot.push_rows(frame.rows, len(frame.rows))
                 if decoder.accept_tick(frame.sensor_time_usec):
-                    fresh = lane.sensor_rows(frame.sensor_items)
+                    fresh = lane.sensor_rows(frame)
                     autopilot.push_rows(fresh, len(fresh))
                     tick = frame.sensor_time_usec / 1e6
             else:

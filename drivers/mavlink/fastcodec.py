@@ -316,6 +316,9 @@ def warm_up() -> None:
     packets = [FAST_CLASSES[layout.name](*_defaults(layout)).pack(mav) for layout in LAYOUTS]
     decoder.decode(b"".join(packets))
     decode_packet(packets[0])
+    answer = BY_NAME["HIL_ACTUATOR_CONTROLS"]
+    pack_controls(np.full(1, 1500.0), np.zeros(1, dtype=np.int64), np.full(1, 1500.0), np.full(1, 400.0), 0, 0, 0, np.zeros(3, dtype=np.int64),
+                  answer.msg_id, answer.crc_extra, np.array(CONTROLS_AT, dtype=np.int64), np.zeros(HEADER_LEN + answer.size + CRC_LEN, dtype=np.uint8))
 
 
 def _defaults(layout: Layout) -> list:

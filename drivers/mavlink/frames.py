@@ -30,6 +30,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from autopilot.counters import Counters
 from autopilot.estimation.kernels import R_SLOT, R_T, R_VALID, R_VALUES, ROW_COLUMNS
@@ -367,15 +368,13 @@ class FrameDecoder:
 class LaneFrame:
     """A lockstep frame read by :class:`FrameLane`: its packets (for the listeners and the
     tlog), the samples of the messages before its HIL_SENSOR as filter rows, and that
-    HIL_SENSOR's stamp and fields (wire order) for the pilot to close the frame with."""
+    HIL_SENSOR's stamp and its samples' rows (not counted until the pilot accepts the tick:
+    :meth:`FrameLane.sensor_rows`)."""
 
     packets: list[bytes]
     rows: np.ndarray  # (k, ROW_COLUMNS): the ATTITUDE samples, in order
-    sensor_items: tuple
-
-    @property
-    def sensor_time_usec(self) -> int:
-        return self.sensor_items[0]
+    sensor_time_usec: int
+    sensor: np.ndarray  # (0..3, ROW_COLUMNS): the HIL_SENSOR's pressure, gyro and IMU samples
 
 
 class FrameLane:
@@ -404,6 +403,22 @@ class FrameLane:
         self._sensor_slots = {kind: (slots.get(names[kind]), int(round(decoder.delays_s.get(kind, 0.0) * 1e6)))
                               for kind in ("pressure", "gyro", "imu") if kind in names}
         self.usable = ("ahrs" not in names or self._ahrs_slot is not None) and all(s is not None for s, _ in self._sensor_slots.values())
+        # what the compiled reading takes: the kinds, the component and the bits; each
+        # sensor's (slot, delay µs), slot -1 where the decoder maps no sensor
+        self._codes = np.array([self._attitude, self._truth, self._sensor, AHRS_COMPONENT, hil.ABS_PRESSURE_BIT, hil.GYRO_BITS, hil.ACCEL_BITS],
+                               dtype=np.int64)
+        self._slots = np.full((4, 2), -1, dtype=np.int64)
+        self._slots[:, 1] = 0
+        if self._ahrs_slot is not None:
+            self._slots[0, 0] = self._ahrs_slot
+        for row, kind in enumerate(("pressure", "gyro", "imu"), start=1):
+            if kind in self._sensor_slots and self._sensor_slots[kind][0] is not None:
+                self._slots[row] = self._sensor_slots[kind]
+        self._offsets = _LANE_OFFSETS
+        self._tallies = np.zeros(4, dtype=np.int64)
+        # compiled (or loaded from numba's cache) now, not on the first frame: a datagram's
+        # bytes are a read-only array, as take() reads them
+        _lane_rows(np.frombuffer(b"", dtype=np.uint8), self._frames, 0, self._codes, self._offsets, self._slots, np.zeros((1, ROW_COLUMNS)), self._tallies)
         #: frames read here
         self.frames = 0
 
@@ -417,53 +432,130 @@ class FrameLane:
         if count == 0:
             return None
         self.frames += 1
+        rows = np.zeros((count - 1 + 3, ROW_COLUMNS))  # the attitudes, then the HIL_SENSOR's three at most
+        tallies = self._tallies
+        n = _lane_rows(np.frombuffer(datagram, dtype=np.uint8), frames, count, self._codes, self._offsets, self._slots, rows, tallies)
         c = self.decoder.counters
-        layouts = fastcodec.LAYOUTS
-        packets = []
-        rows = np.zeros((count - 1, ROW_COLUMNS))
-        n = 0
-        sensor_items = None
-        for start, kind, plen in frames[:count].tolist():
-            packets.append(datagram[start : start + fastcodec.HEADER_LEN + plen + fastcodec.CRC_LEN])
-            if kind == self._sensor:
-                sensor_items = fastcodec.unpack_frame(layouts[kind], datagram, start, plen)
-            elif kind == self._truth:
-                c.truth += 1
-            elif self._ahrs_slot is not None and datagram[start + 6] == AHRS_COMPONENT:
-                time_boot_ms, roll, pitch, yaw = fastcodec.unpack_frame(layouts[kind], datagram, start, plen)[:4]
-                row = rows[n]
-                row[R_SLOT] = self._ahrs_slot
-                row[R_T] = time_boot_ms / 1e3
-                row[R_VALUES : R_VALUES + 3] = roll, pitch, yaw
-                row[R_VALID] = 1.0
-                n += 1
-                c.samples += 1
-            else:
-                c.ignored += 1  # an ATTITUDE of another component
-        return LaneFrame(packets, rows[:n], sensor_items)
+        c.truth += int(tallies[T_TRUTH])
+        c.ignored += int(tallies[T_IGNORED])  # ATTITUDEs of another component
+        c.samples += n
+        packets = [datagram[start : start + fastcodec.HEADER_LEN + plen + fastcodec.CRC_LEN] for start, _kind, plen in frames[:count].tolist()]
+        sensor = int(tallies[T_SENSOR_ROWS])
+        return LaneFrame(packets, rows[:n], int(tallies[T_TICK]), rows[n : n + sensor])
 
-    def sensor_rows(self, items: tuple) -> np.ndarray:
+    def sensor_rows(self, frame: "LaneFrame") -> np.ndarray:
         """The closing HIL_SENSOR's samples as rows (pressure, gyro, IMU, as
-        :func:`~drivers.mavlink.hil.samples_from_hil_sensor` gives them), counted."""
-        t_usec, xacc, yacc, zacc, xgyro, ygyro, zgyro = items[:7]
-        abs_pressure, fields = items[10], items[14]
-        out = np.zeros((3, ROW_COLUMNS))
-        n = 0
-        slots = self._sensor_slots
-        if fields & hil.ABS_PRESSURE_BIT and "pressure" in slots:
-            slot, delay = slots["pressure"]
-            out[n, : 3] = slot, (t_usec - delay) / 1e6, abs_pressure * 100.0
-            out[n, R_VALID] = 1.0
-            n += 1
-        if fields & hil.GYRO_BITS == hil.GYRO_BITS and "gyro" in slots:
-            slot, delay = slots["gyro"]
-            out[n, : 5] = slot, (t_usec - delay) / 1e6, xgyro, ygyro, zgyro
-            out[n, R_VALID] = 1.0
-            n += 1
-        if fields & hil.ACCEL_BITS == hil.ACCEL_BITS and "imu" in slots:
-            slot, delay = slots["imu"]
-            out[n, : 2] = slot, (t_usec - delay) / 1e6
-            out[n, R_VALID] = 1.0
-            n += 1
-        self.decoder.counters.samples += n
-        return out[:n]
+        :func:`~drivers.mavlink.hil.samples_from_hil_sensor` gives them), counted: the pilot
+        asks for them once the frame's tick is accepted."""
+        self.decoder.counters.samples += len(frame.sensor)
+        return frame.sensor
+
+
+# what _lane_rows writes into its tallies
+T_TRUTH, T_IGNORED, T_TICK, T_SENSOR_ROWS = range(4)
+
+
+def _wire_offsets(layout, names: tuple[str, ...]) -> list[int]:
+    """Each named field's byte offset in the payload, from pymavlink's generated format."""
+    import struct
+
+    codes = fastcodec._wire_codes(layout.cls)
+    offsets, at = {}, 0
+    for name, _count in layout.wire:
+        code, count = codes[name]
+        offsets[name] = at
+        at += struct.calcsize("<" + (f"{count}{code}" if count > 1 else code))
+    return [offsets[name] for name in names]
+
+
+def _lane_layout() -> np.ndarray:
+    """The offsets _lane_rows reads (ATTITUDE's stamp and angles; HIL_SENSOR's stamp,
+    accelerometer, gyro, pressure and fields_updated) and their wire codes, checked."""
+    attitude = ("time_boot_ms", "roll", "pitch", "yaw")
+    sensor = ("time_usec", "xgyro", "ygyro", "zgyro", "abs_pressure", "fields_updated")
+    want = {"ATTITUDE": dict(zip(attitude, ("I", "f", "f", "f"))), "HIL_SENSOR": dict(zip(sensor, ("Q", "f", "f", "f", "f", "I")))}
+    for name, fields in want.items():
+        codes = fastcodec._wire_codes(BY_NAME[name].cls)
+        got = {field: codes[field][0] for field in fields}
+        if got != fields:
+            raise TypeError(f"{name}'s wire codes are {got}; the frame lane reads {fields}")
+    return np.array(_wire_offsets(BY_NAME["ATTITUDE"], attitude) + _wire_offsets(BY_NAME["HIL_SENSOR"], sensor), dtype=np.int64)
+
+
+_LANE_OFFSETS = _lane_layout()
+
+
+@njit(cache=True)
+def _uint_at(buf, at, nbytes, end):
+    """The little-endian unsigned ``nbytes`` at ``at``; bytes from ``end`` on read as 0 (the
+    zeros MAVLink 2 cut from a payload's end)."""
+    value = 0
+    for b in range(nbytes):
+        if at + b < end:
+            value |= np.int64(buf[at + b]) << (8 * b)
+    return value
+
+
+@njit(cache=True)
+def _float_at(buf, at, end):
+    return np.float64(np.uint32(_uint_at(buf, at, 4, end)).view(np.float32))
+
+
+@njit(cache=True)
+def _lane_rows(buf, frames, count, codes, offsets, slots, rows, tallies):
+    """A checked lockstep frame (``frames``: (start, kind, payload length) of its ``count``
+    frames, HIL_SENSOR last) read into filter rows as :meth:`FrameLane.take` and
+    :meth:`FrameLane.sensor_rows` read it: each ATTITUDE of the AHRS component a row, then
+    the HIL_SENSOR's fresh pressure, gyro and accelerometer fields (by ``fields_updated``),
+    each dated its delay before the stamp. ``codes`` is (ATTITUDE kind, HIL_STATE_QUATERNION
+    kind, HIL_SENSOR kind, AHRS component, pressure bit, gyro bits, accelerometer bits);
+    ``slots`` (4, 2) the (slot, delay µs) of the AHRS, pressure, gyro and IMU (slot −1: the
+    filter has none). Returns the attitude rows' count; ``tallies`` takes the truth messages
+    and the ignored ATTITUDEs counted, the stamp and the HIL_SENSOR's row count, which follow
+    the attitude rows in ``rows``."""
+    attitude, truth, sensor, ahrs_component = codes[0], codes[1], codes[2], codes[3]
+    pressure_bit, gyro_bits, accel_bits = codes[4], codes[5], codes[6]
+    header = 10
+    n = 0
+    tallies[T_TRUTH] = 0
+    tallies[T_IGNORED] = 0
+    for f in range(count):
+        start, kind, plen = frames[f, 0], frames[f, 1], frames[f, 2]
+        at, end = start + header, start + header + plen
+        if kind == truth:
+            tallies[T_TRUTH] += 1
+        elif kind == attitude:
+            if slots[0, 0] >= 0 and buf[start + 6] == ahrs_component:
+                rows[n, R_SLOT] = slots[0, 0]
+                rows[n, R_T] = _uint_at(buf, at + offsets[0], 4, end) / 1e3
+                for j in range(3):
+                    rows[n, R_VALUES + j] = _float_at(buf, at + offsets[1 + j], end)
+                rows[n, R_VALID] = 1.0
+                n += 1
+            else:
+                tallies[T_IGNORED] += 1
+        elif kind == sensor:
+            t_usec = _uint_at(buf, at + offsets[4], 8, end)
+            fields = _uint_at(buf, at + offsets[9], 4, end)
+            m = n
+            if fields & pressure_bit and slots[1, 0] >= 0:
+                rows[m, R_SLOT] = slots[1, 0]
+                rows[m, R_T] = (t_usec - slots[1, 1]) / 1e6
+                rows[m, R_VALUES] = _float_at(buf, at + offsets[8], end) * 100.0
+                rows[m, R_VALID] = 1.0
+                m += 1
+            if fields & gyro_bits == gyro_bits and slots[2, 0] >= 0:
+                rows[m, R_SLOT] = slots[2, 0]
+                rows[m, R_T] = (t_usec - slots[2, 1]) / 1e6
+                for j in range(3):
+                    rows[m, R_VALUES + j] = _float_at(buf, at + offsets[5 + j], end)
+                rows[m, R_VALID] = 1.0
+                m += 1
+            if fields & accel_bits == accel_bits and slots[3, 0] >= 0:
+                rows[m, R_SLOT] = slots[3, 0]
+                rows[m, R_T] = (t_usec - slots[3, 1]) / 1e6
+                rows[m, R_VALID] = 1.0
+                m += 1
+            tallies[T_TICK] = t_usec
+            tallies[T_SENSOR_ROWS] = m - n
+    return n

@@ -374,7 +374,7 @@ class Pilot:
             return False
         if not self.decoder.accept_tick(t_usec):
             return False
-        self._pending.append(self.lane.sensor_rows(frame.sensor_items))
+        self._pending.append(self.lane.sensor_rows(frame))
         if prof is not None:
             prof.lap("decode")
         return self._close_frame(t_usec / 1e6, now)
