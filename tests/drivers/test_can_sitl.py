@@ -123,7 +123,8 @@ def test_killing_the_pilot_stops_the_thrusters_within_the_esc_timeout(tmp_path):
         sim = subprocess.Popen(cli + ["sim", "seed-path1-t200", "--realtime", "--duration", "60", "--hil", f"udpout:127.0.0.1:{hil}", "--links", str(links)],
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         assert gcs.set_mode(19) == dialect.MAV_RESULT_ACCEPTED  # MANUAL
-        deadline = time.monotonic() + 30.0
+        # the ESCs are heard once the plant has compiled its kernels (seconds on a cold cache)
+        deadline = time.monotonic() + COMPILE_WAIT_S
         while gcs.arm(True) != dialect.MAV_RESULT_ACCEPTED:  # refused until the ESCs are heard
             assert time.monotonic() < deadline, gcs.texts
             gcs.pump(0.3)

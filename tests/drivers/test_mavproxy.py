@@ -33,6 +33,9 @@ SCENARIO = "bluerov2-heavy-path1"
 TRANSCRIPT = ROOT / "out" / "mavproxy-session.txt"
 #: the pilot's first start compiles its numba kernels (cached afterwards)
 PILOT_START_S = 120.0
+#: so does the plant's (its sensors' and thrusters' kernels: seconds on a fresh machine); it
+#: says it is ready when they are compiled, before its first step
+SIM_START_S = 120.0
 OFFSET_BODY_M = (5.0, 0.0, 0.0)  # `position 5 0 0`: 5 m ahead of the vehicle
 WP_SPEED_M_S = 0.8
 
@@ -272,6 +275,7 @@ def test_mavproxy_flies_the_sitl(tmp_path):
             env=env,
         )
         processes.append(sim)
+        sim.wait_for(r"sim: " + SCENARIO + r", real time; ready", SIM_START_S)  # its frames flow from here on
         # HOME in tmp_path: no ~/.mavinit.scr or other state of whoever runs the tests
         mavproxy = _Process(
             "mavproxy",
@@ -461,6 +465,7 @@ def test_mavproxy_flies_a_loaded_mission(tmp_path):
             env=env,
         )
         processes.append(sim)
+        sim.wait_for(r"sim: " + SCENARIO + r", real time; ready", SIM_START_S)  # its frames flow from here on
         mavproxy = _Process(
             "mavproxy",
             [sys.executable, str(MAVPROXY), f"--master=udpin:127.0.0.1:{gcs_port}", f"--out={listener.endpoint}"],

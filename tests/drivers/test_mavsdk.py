@@ -72,6 +72,7 @@ SCENARIO = "bluerov2-heavy-mission"  # the plant starts 1 m deep; the pilot flie
 TRANSCRIPT = ROOT / "out" / "mavsdk-session.txt"
 SPEED = 2  # simulated seconds per wall second
 PILOT_START_S = 120.0  # the pilot's first start compiles its numba kernels (cached afterwards)
+SIM_START_S = 120.0  # and so does the plant's, before it says it is ready
 MAVSDK_SYSTEM_ID = 245  # MAVSDK's ground station, by default
 WP_SPEED_M_S = 0.8
 #: the mission after home, (north, east, depth) m from the vehicle's home, hold s at each
@@ -419,6 +420,7 @@ def test_mavsdk_flies_a_mission_on_the_sitl(tmp_path):
         sim = _Process("sim", [*cli, "sim", SCENARIO, "--realtime", "--speed", str(SPEED), "--duration", "120",
                                "--hil", f"udpout:127.0.0.1:{hil_port}"], cwd=tmp_path, env=env)
         processes.append(sim)
+        sim.wait_for(f"sim: {SCENARIO}, real time; ready", SIM_START_S)  # its frames flow from here on
         _run(_session(gcs_port, say, seen), 90.0)
     except BaseException as exc:
         say(f"FAILED: {type(exc).__name__}: {exc}")
