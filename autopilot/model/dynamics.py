@@ -232,7 +232,7 @@ def state_derivative_into(x, tau, v_c_ned, p, out, scratch):
                           math.cos(x[5]), math.sin(x[5]))
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")  # inlined where it is called: the plant's RK4 step stays one function, as fast as before
 def state_derivative_trig(x, tau, v_c_ned, p, out, scratch, cphi, sphi, cth, sth, cpsi, spsi):
     """:func:`state_derivative_into` given the cosines and sines of x[3], x[4], x[5] (phi,
     theta, psi), for a caller that needs them too (the filter's model, which turns its force
