@@ -509,13 +509,13 @@ def _pack_controls_input(rng, _state):
     n = rng.randint(1, 16)
     channels = ActuatorChannels(tuple(rng.sample(range(16), n)), np.array([rng.uniform(1400.0, 1600.0) for _ in range(n)]),
                                 np.array([rng.choice((400.0, rng.uniform(1e-3, 600.0))) for _ in range(n)]))
-    pwm = np.array([rng.uniform(1000.0, 2000.0) if rng.random() < 0.7 else edge_float_wide(rng) for _ in range(n)])
+    pwm = np.array([rng.uniform(1000.0, 2000.0) if rng.random() < 0.7 else _edge_float_wide(rng) for _ in range(n)])
     roll = rng.random()
     t_s = rng.uniform(0.0, 1e5) if roll < 0.8 else rng.choice((0.0, -1e-6, -5.0, 1.8446744073709552e13, 9.3e12, 1e300))
     return channels, t_s, pwm, rng.random() < 0.5, rng.random() < 0.7, rng.getrandbits(8), inputs.edge_int(rng, "B"), inputs.edge_int(rng, "B")
 
 
-def edge_float_wide(rng) -> float:
+def _edge_float_wide(rng) -> float:
     """A float for a pulse: float32's edges, or a double beyond them."""
     return inputs.edge_float(rng, "f") if rng.random() < 0.6 else inputs.edge_float(rng, "d")
 

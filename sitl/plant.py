@@ -67,13 +67,16 @@ class Plant:
 
     @property
     def t(self) -> float:
-        # computed from the step count so that a long run does not accumulate round-off
-        return self._t0 + self._steps * self.step_s
+        return self._t_after(self._steps)
 
     @property
     def next_t(self) -> float:
-        """:attr:`t` after the next step (the same expression, one step on)."""
-        return self._t0 + (self._steps + 1) * self.step_s
+        """:attr:`t` after the next step."""
+        return self._t_after(self._steps + 1)
+
+    def _t_after(self, steps: int) -> float:
+        # computed from the step count so that a long run does not accumulate round-off
+        return self._t0 + steps * self.step_s
 
     @property
     def state(self) -> PlantState:

@@ -94,7 +94,7 @@ class _State:
 
 #: each kind's code in the compiled measure
 KIND_CODES = {kind: code for code, kind in enumerate(("pressure", "ahrs", "gyro", "imu", "dvl", "usbl", "gps"))}
-_PRESSURE, _AHRS, _GYRO, _IMU, _DVL, _USBL, _GPS = range(7)
+_PRESSURE, _AHRS, _GYRO, _IMU, _DVL, _USBL, _GPS = (KIND_CODES[kind] for kind in ("pressure", "ahrs", "gyro", "imu", "dvl", "usbl", "gps"))
 
 
 @dataclass

@@ -390,19 +390,26 @@ def pack_fields(mav, layout: Layout, fields) -> bytes:
 # the pilot's answer, packed in one compiled call
 
 
-def _controls_layout(layout: Layout) -> tuple[int, int, int, int, int]:
-    """HIL_ACTUATOR_CONTROLS's payload offsets (time_usec, flags, controls, mode) and the
-    number of controls, from pymavlink's generated class; TypeError if its wire layout is
-    not the one :func:`pack_controls` writes (uint64, uint64, float[n], uint8)."""
+def field_offsets(layout: Layout, wanted: dict[str, str]) -> list[int]:
+    """The payload byte offsets of the fields ``wanted`` (name → the struct code its reader
+    takes, an array's count before it: ``"16f"``), in that order, from pymavlink's
+    generated format; TypeError naming the message when pymavlink's codes differ."""
     codes = _wire_codes(layout.cls)
-    expected = [("time_usec", ("Q", 1)), ("flags", ("Q", 1)), ("controls", ("f", 16)), ("mode", ("B", 1))]
-    got = [(name, codes[name]) for name, _count in layout.wire]
-    if got != expected:
-        raise TypeError(f"HIL_ACTUATOR_CONTROLS's wire layout is {got}; pack_controls writes {expected}")
-    return 0, 8, 16, 16 + 4 * 16, 16
+    offsets, at = {}, 0
+    for name, _count in layout.wire:
+        code, count = codes[name]
+        offsets[name] = at
+        at += struct.calcsize(f"<{count}{code}")
+    got = {name: (f"{codes[name][1]}{codes[name][0]}" if codes[name][1] > 1 else codes[name][0]) if name in codes else None for name in wanted}
+    if got != wanted:
+        raise TypeError(f"{layout.name}'s wire codes are {got}; read here as {wanted}")
+    return [offsets[name] for name in wanted]
 
 
-CONTROLS_AT = _controls_layout(BY_NAME["HIL_ACTUATOR_CONTROLS"])
+#: HIL_ACTUATOR_CONTROLS as :func:`pack_controls` writes it: the offsets of time_usec, flags,
+#: controls and mode, and the full payload's size
+CONTROLS_AT = (*field_offsets(BY_NAME["HIL_ACTUATOR_CONTROLS"], {"time_usec": "Q", "flags": "Q", "controls": "16f", "mode": "B"}),
+               BY_NAME["HIL_ACTUATOR_CONTROLS"].size)
 
 
 @njit(cache=True)
@@ -420,8 +427,7 @@ def pack_controls(pwm, index, neutral, half_range, time_usec, flags, mode, heade
     system, component); ``at`` :data:`CONTROLS_AT`; ``out`` (uint8, at least the full
     packet) takes the packet. Returns its length, or −1 for a control float32 cannot hold
     (pymavlink's ``struct`` refuses it)."""
-    t_at, flags_at, controls_at, mode_at, n_controls = at[0], at[1], at[2], at[3], at[4]
-    size = mode_at + 1
+    t_at, flags_at, controls_at, mode_at, size = at[0], at[1], at[2], at[3], at[4]
     payload = 10  # after the header
     for i in range(size):
         out[payload + i] = 0
@@ -464,6 +470,6 @@ def fast_message(name: str, *args, **kwargs):
 
 
 __all__ = [
-    "BY_NAME", "CONTROLS_AT", "FAST_CLASSES", "HOT_MESSAGES", "LAYOUTS", "Layout", "MAX_FRAMES", "PrefixDecoder", "decode_packet", "fast_message",
+    "BY_NAME", "CONTROLS_AT", "FAST_CLASSES", "field_offsets", "HOT_MESSAGES", "LAYOUTS", "Layout", "MAX_FRAMES", "PrefixDecoder", "decode_packet", "fast_message",
     "pack_controls", "pack_fields", "pack_wire", "scan_whole", "unpack_frame", "packet_crc", "scan_frames", "warm_up", "x25_crc",
 ]  # fmt: skip

@@ -455,34 +455,14 @@ class FrameLane:
 T_TRUTH, T_IGNORED, T_TICK, T_SENSOR_ROWS = range(4)
 
 
-def _wire_offsets(layout, names: tuple[str, ...]) -> list[int]:
-    """Each named field's byte offset in the payload, from pymavlink's generated format."""
-    import struct
-
-    codes = fastcodec._wire_codes(layout.cls)
-    offsets, at = {}, 0
-    for name, _count in layout.wire:
-        code, count = codes[name]
-        offsets[name] = at
-        at += struct.calcsize("<" + (f"{count}{code}" if count > 1 else code))
-    return [offsets[name] for name in names]
-
-
-def _lane_layout() -> np.ndarray:
-    """The offsets _lane_rows reads (ATTITUDE's stamp and angles; HIL_SENSOR's stamp,
-    accelerometer, gyro, pressure and fields_updated) and their wire codes, checked."""
-    attitude = ("time_boot_ms", "roll", "pitch", "yaw")
-    sensor = ("time_usec", "xgyro", "ygyro", "zgyro", "abs_pressure", "fields_updated")
-    want = {"ATTITUDE": dict(zip(attitude, ("I", "f", "f", "f"))), "HIL_SENSOR": dict(zip(sensor, ("Q", "f", "f", "f", "f", "I")))}
-    for name, fields in want.items():
-        codes = fastcodec._wire_codes(BY_NAME[name].cls)
-        got = {field: codes[field][0] for field in fields}
-        if got != fields:
-            raise TypeError(f"{name}'s wire codes are {got}; the frame lane reads {fields}")
-    return np.array(_wire_offsets(BY_NAME["ATTITUDE"], attitude) + _wire_offsets(BY_NAME["HIL_SENSOR"], sensor), dtype=np.int64)
-
-
-_LANE_OFFSETS = _lane_layout()
+#: the payload offsets _lane_rows reads: ATTITUDE's stamp and angles, then HIL_SENSOR's
+#: stamp, gyro, pressure and fields_updated (pymavlink's codes checked at import)
+_LANE_OFFSETS = np.array(
+    fastcodec.field_offsets(BY_NAME["ATTITUDE"], {"time_boot_ms": "I", "roll": "f", "pitch": "f", "yaw": "f"})
+    + fastcodec.field_offsets(BY_NAME["HIL_SENSOR"], {"time_usec": "Q", "xgyro": "f", "ygyro": "f", "zgyro": "f", "abs_pressure": "f",
+                                                      "fields_updated": "I"}),
+    dtype=np.int64,
+)
 
 
 @njit(cache=True)
