@@ -24,9 +24,13 @@ Everything crosses as plain arrays. The samples wait in the filter's queue, an a
 (:meth:`autopilot.estimation.NavigationFilter.push_rows`, accepted by a compiled twin of the
 readable ``push``), so a compiled decoder of the sensor frames can fill them directly. The
 reference and the codec's memory go in as arrays; the commands, the wrench asked and the
-estimate come back in one. The wrench of the commands, ``B f``, is left to numpy, as the
-readable path computes it: numpy's and numba's BLAS are different builds, and the filter
-predicts with that wrench, so it must be the same float to the last bit.
+estimate come back in one. The wrench of the commands, ``B f``, which the filter predicts
+with from this period on, must be the readable path's float to the last bit. numba's
+``np.dot`` calls scipy's BLAS where numpy's ``B @ f`` calls its own: two builds, which agree
+on this machine's wheels (a plain loop does not: the BLAS kernels fuse multiply and add).
+So the kernel computes it, and records it as the filter's input (through the actuators'
+lag, as ``NavigationFilter._record_input`` does), only where :class:`CompiledCycle` has
+found the two to agree on its layout; elsewhere numpy computes it and Python records it.
 """
 
 from __future__ import annotations
@@ -40,7 +44,7 @@ from autopilot.allocation import kernels as allocation_kernels
 from autopilot.allocation.commands import _encode
 from autopilot.control import kernels as law_kernels
 from autopilot.estimation import kernels as filter_kernels
-from autopilot.estimation.filter import Q_SLOT, Q_T, Q_Z, Health
+from autopilot.estimation.filter import LAG_COMMAND, LAG_DELIVERED, LAG_PERIOD, LAG_T, Q_SLOT, Q_T, Q_Z, Health
 from autopilot.linalg import all_finite
 from autopilot.model.kinematics import COS_THETA_MIN
 
@@ -71,6 +75,8 @@ CAPABILITY_NAMES = ((CAP_DEPTH, "depth"), (CAP_ATTITUDE, "attitude"), (CAP_POSIT
 STATUS_HEALTH_MASK = 3
 STATUS_CAPS_SHIFT = 2
 STATUS_REFUSED = 1 << 5
+#: the wrench of the commands was recorded as the filter's input (``_record_input``)
+STATUS_RECORDED = 1 << 6
 STATUS_STALE_SHIFT = 8
 #: the most sensors the compiled path takes (their stale bits share the status word)
 MAX_COMPILED_SENSORS = 48
@@ -294,16 +300,63 @@ def allocate(kind, tau, P_alloc, dofs, B, f_min, f_max, B_rows, level_of_row, we
 
 
 @njit(cache=True)
+def _delivered(lag, t, command, T, out):
+    """``NavigationFilter._delivered`` into ``out``: the wrench held from ``t`` for ``command``
+    through the actuators' lag of time constant ``T`` (``lag``, the filter's LAG_* array,
+    carried on in place)."""
+    elapsed = t - lag[LAG_T]
+    if elapsed > 0.0:
+        decay = math.exp(-elapsed / T)
+        for i in range(6):
+            held = lag[LAG_COMMAND + i]
+            lag[LAG_DELIVERED + i] = held + (lag[LAG_DELIVERED + i] - held) * decay
+        lag[LAG_PERIOD] = elapsed
+        lag[LAG_T] = t
+    lag[LAG_COMMAND : LAG_DELIVERED] = command
+    h = lag[LAG_PERIOD]
+    if h <= 0.0:
+        out[:] = lag[LAG_DELIVERED : LAG_DELIVERED + 6]
+        return
+    mean = (1.0 - math.exp(-h / T)) * T / h
+    for i in range(6):
+        out[i] = command[i] + (lag[LAG_DELIVERED + i] - command[i]) * mean
+
+
+@njit(cache=True)
+def _record_input(in_t, in_tau, clock, t, tau, lag, lag_s):
+    """``NavigationFilter._record_input`` where it appends (``t`` after the last input, room
+    left): the wrench ``tau`` (through the lag when ``lag_s`` > 0) as the input from ``t``,
+    and True; False, nothing done, otherwise."""
+    hi = int(clock[C_IN_HI])
+    if not t > in_t[hi - 1] or hi == in_t.shape[0]:
+        return False
+    if lag_s > 0.0:
+        _delivered(lag, t, tau, lag_s, in_tau[hi])
+    else:
+        in_tau[hi] = tau
+    in_t[hi] = t
+    clock[C_IN_HI] = hi + 1
+    return True
+
+
+@njit(cache=True)
 def cycle_kernel(
     x, P, in_t, in_tau, clock, out_x, p, settings, sensors, sensor_info, timeouts, last_seen, q, t_now, horizon, fused, gate,
     eta_d, eta_dot_d, eta_ddot_d, law_kind, law_gains, law_indices, law_p,
     alloc_kind, alloc_P, dofs, B, f_min, f_max, B_rows, level_of_row, weights, max_iter,
-    codec_memory, dt, per_thruster, tables, lengths, armed, result,
+    codec_memory, dt, per_thruster, tables, lengths, armed, result, record, needs_bits, lag, lag_s,
 ):
     """One period: :func:`advance_filter`, then the law on the estimate, the allocator and
     the codec. ``result`` takes [output prediction (12), wrench asked (6), forces (n),
-    pulses (n), saturated (n, 0 or 1)]; returns the status word (health, capabilities,
-    refused)."""
+    pulses (n), saturated (n, 0 or 1), wrench of the commands (6)]; returns the status word
+    (health, capabilities, refused, recorded).
+
+    With ``record``, the wrench of the commands, B f, is computed (by the BLAS numpy's
+    ``B @ f`` uses: the caller has checked they agree) and, unless the loop will hand the
+    period to the readable path (the law refused, the estimate unhealthy, or a capability
+    in ``needs_bits`` missing), recorded as the filter's input from ``t_now`` as its
+    ``_record_input`` records it (``lag``, ``lag_s``: its actuators' lag); STATUS_RECORDED
+    says it was."""
     health, caps, stale_bits = advance_filter(x, P, in_t, in_tau, clock, out_x, p, settings, sensors, sensor_info, timeouts, last_seen, q, t_now, horizon, fused, gate)
     status = health | (caps << STATUS_CAPS_SHIFT) | (stale_bits << STATUS_STALE_SHIFT)
     n = f_min.shape[0]
@@ -317,15 +370,40 @@ def cycle_kernel(
         for i in range(n):
             result[18 + n + i] = per_thruster[i, 3]  # neutral
         result[18 + 2 * n : 18 + 3 * n] = 0.0
-        return status
-    result[12:18] = tau
-    forces, saturated = allocate(alloc_kind, tau, alloc_P, dofs, B, f_min, f_max, B_rows, level_of_row, weights, max_iter)
-    limited, pwm = _encode(forces, codec_memory, dt, per_thruster, tables, lengths)
-    result[18 : 18 + n] = limited
-    result[18 + n : 18 + 2 * n] = pwm
-    for i in range(n):
-        result[18 + 2 * n + i] = 1.0 if saturated[i] else 0.0
+    else:
+        result[12:18] = tau
+        forces, saturated = allocate(alloc_kind, tau, alloc_P, dofs, B, f_min, f_max, B_rows, level_of_row, weights, max_iter)
+        limited, pwm = _encode(forces, codec_memory, dt, per_thruster, tables, lengths)
+        result[18 : 18 + n] = limited
+        result[18 + n : 18 + 2 * n] = pwm
+        for i in range(n):
+            result[18 + 2 * n + i] = 1.0 if saturated[i] else 0.0
+    if record:
+        tau_commanded = np.dot(B, result[18 : 18 + n])
+        result[18 + 3 * n : 24 + 3 * n] = tau_commanded
+        if health != 2 and needs_bits & ~caps == 0 and _record_input(in_t, in_tau, clock, t_now, tau_commanded, lag, lag_s):
+            status |= STATUS_RECORDED
     return status
+
+
+def _same_wrench(B_kernel: np.ndarray, B: np.ndarray, f_min: np.ndarray, f_max: np.ndarray, samples: int = 64) -> bool:
+    """Whether the kernel's ``np.dot(B_kernel, f)`` is numpy's ``B @ f`` to the bit, on forces
+    across the thrusters' range (seeded): numba calls scipy's BLAS and numpy its own, two
+    builds that agree on this machine's wheels (the tests hold them to it) but need not."""
+    if B_kernel.shape != B.shape or not np.array_equal(B_kernel, B):
+        return False
+    rng = np.random.default_rng(20261222)
+    lo, hi = np.asarray(f_min, dtype=np.float64), np.asarray(f_max, dtype=np.float64)
+    for _ in range(samples):
+        f = rng.uniform(lo, hi)
+        if not np.array_equal(_wrench(B_kernel, f), B @ f):
+            return False
+    return True
+
+
+@njit(cache=True)
+def _wrench(B, f):
+    return np.dot(B, f)
 
 
 class CompiledCycle:
@@ -364,29 +442,39 @@ class CompiledCycle:
         self.clock = np.zeros(7)
         layout = actuation.layout
         self.n = layout.n
-        self.result = np.zeros(18 + 3 * layout.n)
+        self.result = np.zeros(24 + 3 * layout.n)
+        #: where ``result`` has the wrench of the commands
+        self.tau_commanded_at = 18 + 3 * layout.n
         codec = actuation.codec
         self._codec = (codec._per_thruster, codec._tables, codec._lengths)
         self.allocator = actuation.allocator.compiled_form()
+        #: whether the kernel computes the wrench of the commands and records it as the
+        #: filter's input: where its B is the layout's and its BLAS gives numpy's ``B @ f``
+        self.records_input = _same_wrench(self.allocator[3], layout.B, layout.f_min, layout.f_max)
         #: capability bits → the frozenset the failsafes use
         self.capability_sets = tuple(frozenset(name for bit, name in CAPABILITY_NAMES if bits & bit) for bits in range(8))
         self._healths = (Health.OK, Health.DEGRADED, Health.UNHEALTHY)
 
-    def run(self, t_now: float, reference, law_form, armed: bool, codec_memory: np.ndarray, step_s: float):
+    def run(self, t_now: float, reference, law_form, armed: bool, codec_memory: np.ndarray, step_s: float, needs_bits: int | None = None):
         """Advance the filter to ``t_now`` and compute the law, allocation and commands for
         ``reference`` (the mode's :class:`~autopilot.reference.ReferenceSample`). The caller
         has checked ``t_now`` (finite, not before the filter's newest time).
 
+        With ``needs_bits`` (the capability bits the mode needs; None: the caller records the
+        input itself) the wrench of the commands is recorded as the filter's input unless
+        the period goes to the readable path; the status's STATUS_RECORDED says it was.
+
         Returns (estimate, status, result): ``result`` as :func:`cycle_kernel` fills it
         (this object's buffer, valid until the next call)."""
-        status, result = self.compute(t_now, reference, law_form, armed, codec_memory, step_s)
+        status, result = self.compute(t_now, reference, law_form, armed, codec_memory, step_s, needs_bits)
         return self.account(t_now, status), status, result
 
-    def compute(self, t_now: float, reference, law_form, armed: bool, codec_memory: np.ndarray, step_s: float):
+    def compute(self, t_now: float, reference, law_form, armed: bool, codec_memory: np.ndarray, step_s: float, needs_bits: int | None = None):
         """:meth:`run` up to the commands: the compiled call, and the filter's clock and
-        queue left as its ``advance`` leaves them. Returns (status, result); the filter's
-        counters and the estimate wait for :meth:`account`, which must follow before
-        anything reads the filter (the commands can go out in between)."""
+        queue left as its ``advance`` leaves them (and its inputs, when it recorded one).
+        Returns (status, result); the filter's counters and the estimate wait for
+        :meth:`account`, which must follow before anything reads the filter (the commands
+        can go out in between)."""
         nav = self.navigation
         nav._newest = t_now
         horizon = max(nav._t, t_now - nav.config.fusion_delay_s)
@@ -410,9 +498,11 @@ class CompiledCycle:
             reference.eta, reference.eta_dot, reference.eta_ddot, law_kind, law_gains, law_indices, law_p,
             a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7], a[8], a[9],
             codec_memory, step_s, per_thruster, tables, lengths, armed, self.result,
+            self.records_input and needs_bits is not None, 0 if needs_bits is None else needs_bits, nav._lag, nav._lag_s,
         )
         nav._t = float(clock[C_HORIZON])
         nav._in_lo = int(clock[C_IN_LO])
+        nav._in_hi = int(clock[C_IN_HI])
         nav._q_head = int(clock[C_Q_HEAD])
         nav._q_tail = int(clock[C_Q_TAIL])
         nav._out_t = t_now

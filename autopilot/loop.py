@@ -36,7 +36,7 @@ from autopilot import failsafes
 from autopilot.allocation import Allocator, ThrusterLayout
 from autopilot.allocation.ardusub_mixer import ArduSubMixer, demands_from_rc, manual_control_units, mixer_param_defaults, pilot_settings, rc_from_sticks
 from autopilot.allocation.commands import CommandCodec, ThrusterCommands
-from autopilot.compiled_cycle import CAPABILITY_NAMES, MAX_COMPILED_SENSORS, STATUS_CAPS_SHIFT, STATUS_REFUSED, CompiledCycle
+from autopilot.compiled_cycle import CAPABILITY_NAMES, MAX_COMPILED_SENSORS, STATUS_CAPS_SHIFT, STATUS_RECORDED, STATUS_REFUSED, CompiledCycle
 from autopilot.control import VehicleState
 from autopilot.control.base import AXES, ControlLaw
 from autopilot.control.gains import MatchedDynamics
@@ -510,7 +510,7 @@ class Autopilot:
             self.mission_current = ahead.waypoint_index
         compiled = self._compiled
         armed = self.armed
-        status, result = compiled.compute(t, ahead.reference, self._law_form(axes), armed, self._codec_memory, self.step_s)
+        status, result = compiled.compute(t, ahead.reference, self._law_form(axes), armed, self._codec_memory, self.step_s, self._needs_bits[self.mode])
         self._capabilities = compiled.capabilities(status)
         caps_bits = (status >> STATUS_CAPS_SHIFT) & 7
         if status & STATUS_REFUSED or compiled.health(status) == Health.UNHEALTHY or self._needs_bits[self.mode] & ~caps_bits:
@@ -534,8 +534,13 @@ class Autopilot:
         else:
             tau = np.zeros(6)
             self._codec_memory = act.codec.initial_memory()
-        tau_commanded = act.layout.B @ commands.forces_n
-        self.navigation._record_input(t, tau_commanded)
+        if compiled.records_input:  # the kernel's B f is numpy's (and recorded, unless it could not append)
+            at = compiled.tau_commanded_at
+            tau_commanded = result[at : at + 6].copy()
+        else:
+            tau_commanded = act.layout.B @ commands.forces_n
+        if not status & STATUS_RECORDED:
+            self.navigation._record_input(t, tau_commanded)
         events, self._pending = tuple(self._pending), []
         reached, self._reached = tuple(self._reached), []
         self.last = CycleOutput(t, self.mode, armed, state, estimate, ahead.reference, tau, tau_commanded, commands, saturated, events, reached)

@@ -139,6 +139,9 @@ _VALUES = {
 #: a sample may be stamped at most this far ahead of the newest time the filter has seen (s):
 #: sensors run a little ahead of the loop's clock, not by more
 MAX_FUTURE_S = 1.0
+#: the actuators' lag state (``NavigationFilter._lag``): entries and size
+LAG_T, LAG_PERIOD, LAG_COMMAND, LAG_DELIVERED = 0, 1, 2, 8
+LAG_SIZE = 14
 
 # columns of the queue's rows: measurement time, arrival order, sensor slot, measurement (3)
 Q_T, Q_SEQ, Q_SLOT, Q_Z = 0, 1, 2, 3
@@ -272,13 +275,12 @@ class NavigationFilter:
         self._in_tau = np.empty((256, 6))
         self._in_t[0], self._in_tau[0] = float(t0), 0.0
         self._in_lo, self._in_hi = 0, 1
-        # the actuators' lag (config.input_lag_s): the command held since _lag_t, the wrench
-        # delivered at _lag_t, and the length of the last input period (s)
+        # the actuators' lag (config.input_lag_s), in one array (LAG_*) that the compiled
+        # cycle writes too: the time of the last input, the length of the last input period
+        # (s), the command held since then and the wrench delivered then
         self._lag_s = float(config.input_lag_s)
-        self._lag_command = np.zeros(6)
-        self._lag_delivered = np.zeros(6)
-        self._lag_t = float(t0)
-        self._lag_period = 0.0
+        self._lag = np.zeros(LAG_SIZE)
+        self._lag[LAG_T] = float(t0)
         # the output prediction last made, carried forward while no fusion changes the past
         self._out_t: float | None = None
         self._out_x = np.zeros(n)
@@ -379,17 +381,18 @@ class NavigationFilter:
         the command held since the last input, then its mean over a period as long as the
         last (the lag's value at ``t`` before any period is known). A new array."""
         T = self._lag_s
-        elapsed = t - self._lag_t
+        lag = self._lag
+        held, delivered = lag[LAG_COMMAND:LAG_DELIVERED], lag[LAG_DELIVERED:]
+        elapsed = float(t - lag[LAG_T])
         if elapsed > 0.0:
-            held = self._lag_command
-            self._lag_delivered = held + (self._lag_delivered - held) * math.exp(-elapsed / T)
-            self._lag_period = elapsed
-            self._lag_t = t
-        self._lag_command = np.array(command, dtype=np.float64)
-        h = self._lag_period
+            delivered[:] = held + (delivered - held) * math.exp(-elapsed / T)
+            lag[LAG_PERIOD] = elapsed
+            lag[LAG_T] = t
+        held[:] = command
+        h = float(lag[LAG_PERIOD])
         if h <= 0.0:
-            return self._lag_delivered.copy()
-        return command + (self._lag_delivered - command) * ((1.0 - math.exp(-h / T)) * T / h)
+            return delivered.copy()
+        return command + (delivered - command) * ((1.0 - math.exp(-h / T)) * T / h)
 
     def _compact_inputs(self) -> None:
         lo, hi = self._in_lo, self._in_hi

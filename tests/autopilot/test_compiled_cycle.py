@@ -58,6 +58,16 @@ def _same(a, b, where: str) -> None:
     assert (a.estimate.t, a.estimate.horizon_t, a.estimate.health) == (b.estimate.t, b.estimate.horizon_t, b.estimate.health), where
 
 
+def _same_inputs(a, b, where: str) -> None:
+    """The two filters' recorded inputs (times and wrenches from the horizon on) and their
+    actuators' lag state equal, bit for bit: the compiled cycle records its period's input
+    inside its compiled call, the readable one through ``set_input``."""
+    assert a._in_hi - a._in_lo == b._in_hi - b._in_lo, f"inputs recorded differ {where}"
+    assert np.array_equal(a._in_t[a._in_lo : a._in_hi], b._in_t[b._in_lo : b._in_hi]), f"input times differ {where}"
+    assert np.array_equal(a._in_tau[a._in_lo : a._in_hi], b._in_tau[b._in_lo : b._in_hi]), f"input wrenches differ {where}"
+    assert np.array_equal(a._lag, b._lag), f"the lag's state differs {where}"
+
+
 def side_by_side(scenario, law: str, *, keep=lambda sample, t: True, before_cycle=None, alter=None):
     """Fly ``scenario`` with both paths; returns (readable, compiled, paths of the compiled one).
     ``keep(sample, t)`` picks the samples both get, ``alter(sample, t)`` stands in for each;
@@ -94,6 +104,7 @@ def side_by_side(scenario, law: str, *, keep=lambda sample, t: True, before_cycl
         paths.append(compiled.last_path)
         saturated += int(outs[1].saturated.any())
         _same(outs[0], outs[1], f"at t = {now:.4f} s (compiled path: {compiled.last_path})")
+        _same_inputs(readable.navigation, compiled.navigation, f"at t = {now:.4f} s (compiled path: {compiled.last_path})")
         if k < scenario.steps:
             vehicle.advance(vehicle.actuate(pwm_wire_us=outs[1].commands.pwm_us))
     assert readable.events == compiled.events
@@ -344,3 +355,40 @@ def test_sample_rows_from_a_decoder_are_pushed_as_the_samples_they_carry():
         nav.push_rows(rows, 5)  # more rows than the array has: refused, nothing read past its end
     with pytest.raises(TypeError):
         nav.push_rows(rows.astype(np.float32), 1)
+
+
+def test_the_compiled_call_records_the_period_s_input_through_the_lag_itself():
+    """On the survey (actuators' lag 0.1 s in the filter) the kernel records each compiled
+    period's wrench as the filter's input; Python's ``_record_input`` runs only where the
+    kernel could not append (the input arrays full: Python compacts them), and the filters'
+    inputs stay equal (side_by_side checks them every period)."""
+    scenario = dataclasses.replace(load_scenario("bluerov2-heavy-survey"), duration_s=20.0)
+    assert scenario.autopilot.estimation.input_lag_s > 0.0
+    calls = []
+
+    def counting(autopilot, k, t):
+        if k == 0 and autopilot.cycle_path == "compiled":
+            nav = autopilot.navigation
+            original = nav._record_input
+            nav._record_input = lambda *args: (calls.append(nav._in_hi == nav._in_t.shape[0]), original(*args))[1]
+
+    readable, compiled, paths = side_by_side(scenario, "computed-torque", before_cycle=lambda k, t, ap: counting(ap, k, t))
+    assert compiled._compiled.records_input
+    assert paths.count("compiled") > 1500
+    assert 0 < len(calls) < 20 and all(calls)  # about every 2 s, when the 256 rows fill; only then
+    lag = compiled.navigation._lag
+    assert np.any(lag != 0.0)  # the lag carried a command
+
+
+def test_the_kernel_s_wrench_of_the_commands_is_numpy_s_or_it_is_left_to_numpy():
+    """numba's np.dot (scipy's BLAS) gives numpy's B @ f to the bit on this machine's wheels
+    for both shipped layouts; where a B is not the layout's (or the builds disagree) the
+    kernel does not compute it."""
+    from autopilot.compiled_cycle import _same_wrench
+
+    for name in ("bluerov2-heavy-survey", "seed-path1-t200"):
+        layout = build_autopilot(load_scenario(name), "computed-torque").actuation.layout
+        assert _same_wrench(np.ascontiguousarray(layout.B), layout.B, layout.f_min, layout.f_max, samples=2000), name
+        other = layout.B.copy()
+        other[0, 0] = np.nextafter(other[0, 0], np.inf)
+        assert not _same_wrench(other, layout.B, layout.f_min, layout.f_max)
