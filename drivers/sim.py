@@ -27,8 +27,9 @@ import numpy as np
 from autopilot.counters import Counters
 from autopilot.errors import AuvbridgeError
 from autopilot.timebase import usec
+from drivers.mavlink import frames
 from drivers.mavlink.frames import AHRS_COMPONENT, FrameEncoder
-from drivers.mavlink.hil import LOCKSTEP_FLAG, ActuatorChannels, Origin, actuator_command
+from drivers.mavlink.hil import LOCKSTEP_FLAG, ActuatorChannels, AnswerFrame, AnswerLane, Origin, actuator_command
 from drivers.mavlink.link import SpinPolicy, StepProfile, UdpLink
 from drivers.mavlink.protocol import dialect
 from drivers.mavlink.tlog import TlogWriter
@@ -106,9 +107,11 @@ class Simulator:
         self.truth_every = truth_every  # the encoder's: every truth_every-th frame has HIL_STATE_QUATERNION
         self._origin = np.zeros(3)
         self.encoder = FrameEncoder(origin_of(scenario), dvl_period_s=1.0 / dvl[0].rate_hz if dvl else 0.125, truth_every=truth_every)
+        frames.warm_up()  # the frame's compiled close, before the first frame
         tlog = TlogWriter(tlog_path, lambda: self.vehicle.t) if tlog_path is not None else None
         # every HIL message comes from the sensor component (the AHRS's ATTITUDE must)
         self.link = UdpLink(endpoint, system_id=SIM_SYSTEM_ID, component_id=AHRS_COMPONENT, tlog=tlog)
+        self._answer_lane = AnswerLane(self.link.parser, self.channels)  # made (and compiled) now, used in lockstep
         self.counters = SimCounters()
         #: where each lockstep step's wall time goes (None: not measured)
         self.profile = StepProfile.from_environment("sim")
@@ -137,9 +140,13 @@ class Simulator:
             self.can_sensors = SimCanSensors(bus, links.sensors["pressure"] == "can", links.sensors["ahrs"] == "can")
 
     def _pwm(self, command) -> np.ndarray:
+        """The pulses a command asks for: an ActuatorCommand's, or an AnswerFrame's (the
+        answer lane's, already in pulses); neutral while disarmed."""
         if not command.armed:
             self.counters.neutral_steps += 1
             return self.neutral.copy()
+        if type(command) is AnswerFrame:
+            return command.pwm_us
         return self.channels.pwm_us(command.commands_norm)
 
     def _frame(self, *, measured: bool = True, first_part=None) -> tuple[int, bytes]:
@@ -164,14 +171,14 @@ class Simulator:
             accel = specific_force_body(v.eta_ned, v.nu_body, v.nu_dot_body, self._origin)  # at the origin
             if prof is not None:
                 prof.lap("sensors")
-        if first_part is None:
-            frame = self.encoder.encode_fields(t, samples, v.eta_ned, v.nu_body, accel)
-        else:
-            self.encoder.remember(t, v.eta_ned, v.nu_body)
-            frame = self.encoder.close_fields(t, first_part, v.eta_ned, v.nu_body, accel)
+        encoder = self.encoder
+        eta, nu = v.eta_ned, v.nu_body
+        encoder.remember(t, eta, nu)
+        part = encoder.sample_fields(samples) if first_part is None else first_part
         if prof is not None:
             prof.lap("encode")
-        datagram = self.link.send_many_fields(frame)
+        # the truth message and the closing HIL_SENSOR packed in one compiled call (the same bytes as their fields)
+        datagram = self.link.send_many_fields(part.messages, closing=lambda mav: encoder.close_packets(mav, t, part, eta, nu, accel))
         k = self.k  # the truth recorded while the autopilot works on the frame
         self.t[k], self.eta[k], self.nu[k] = t, v.eta_ned, v.nu_body
         if prof is not None:
@@ -254,6 +261,8 @@ class Simulator:
         # until its frame is out, off the path from an answer to the next frame
         late = self.vehicle.measures_late
         first_part = None
+        # an answer alone in its datagram is read without a message (the same command)
+        self.link.lane = self._answer_lane.take
         for _ in range(self.scenario.steps + 1):
             frame_usec, datagram, first_part = self._lockstep_frame(late, first_part)
             if self.link.defer_records:
@@ -265,12 +274,13 @@ class Simulator:
             while command is None:
                 until_resend = max(1e-3, resend_s - (time.monotonic() - sent_at))
                 for msg in self.link.recv(until_resend, spin=spin, max_datagrams=1):
-                    if msg.get_type() != "HIL_ACTUATOR_CONTROLS":
+                    lane = type(msg) is AnswerFrame
+                    if not lane and msg.get_type() != "HIL_ACTUATOR_CONTROLS":
                         continue
                     if msg.time_usec != frame_usec or not msg.flags & LOCKSTEP_FLAG:
                         self.counters.stale_commands += 1  # an answer to an older frame, or not an answer
                         continue
-                    command = actuator_command(msg)
+                    command = msg if lane else actuator_command(msg)
                 if prof is not None:
                     prof.lap("decode")
                 if command is None:
@@ -297,6 +307,7 @@ class Simulator:
                 prof.lap("CAN telemetry")
         self.link.write_records()
         self.link.defer_records = False
+        self.link.lane = None
         return self._result(started)
 
     def run_realtime(self, *, actuator_timeout_s: float = 0.5, speed: float = 1.0, clock=time.monotonic, sleep=time.sleep) -> SimResult:

@@ -216,6 +216,70 @@ def pack_controls_pair(channels, t_s: float, pwm, *, armed: bool, lockstep: bool
     return "rejected" if results[1][0] == "error" else "accepted"
 
 
+class AnswerLanePair:
+    """The simulator's answer lane (:class:`~drivers.mavlink.hil.AnswerLane`) on one parser,
+    pymavlink's messages on another, fed the same datagrams (their sequence accounting
+    carries on): where the lane takes a datagram, it is one HIL_ACTUATOR_CONTROLS and the
+    lane's stamp, flags, armed bit and pulses are what :func:`~drivers.mavlink.hil.actuator_command`
+    and ``ActuatorChannels.pwm_us`` make of pymavlink's message; where it does not, the
+    messages path has it; the counters are the same either way."""
+
+    def __init__(self, channels) -> None:
+        from drivers.mavlink.hil import AnswerLane
+        from drivers.mavlink.parser import DatagramParser
+
+        self.channels = channels
+        self.lane_parser, self.reference = DatagramParser(), DatagramParser()
+        self.lane = AnswerLane(self.lane_parser, channels)
+
+    def feed(self, datagram: bytes) -> str:
+        from drivers.mavlink.hil import actuator_command
+
+        frame = self.lane.take(datagram)
+        if frame is None:
+            self.lane_parser.parse(datagram)
+        messages = self.reference.parse(datagram)
+        _same("counters", self.lane_parser.counters.as_dict(), self.reference.counters.as_dict())
+        _same("senders", self.lane_parser.senders, self.reference.senders)
+        if frame is None:
+            return "rejected"
+        _same("messages behind a lane frame", [m.get_type() for m in messages], ["HIL_ACTUATOR_CONTROLS"])
+        msg = messages[0]
+        command = actuator_command(msg)
+        _same("answer", (frame.time_usec, frame.flags, frame.armed, frame.packets), (msg.time_usec, msg.flags, command.armed, [datagram]))
+        _same("pulses", canonical(frame.pwm_us.tolist()), canonical(self.channels.pwm_us(command.commands_norm).tolist()))
+        return "accepted"
+
+
+def close_packets_pair(origin, truth_every: int, frames_before: int, t_s: float, part, eta, nu, accel, *, seq: int, system: int, component: int) -> str:
+    """:meth:`~drivers.mavlink.frames.FrameEncoder.close_packets` (one compiled call) against
+    ``close_fields`` packed by ``pack_fields`` (which the conformance test holds to
+    pymavlink's classes): the same packets, sequence and frame count, or the same refusal."""
+    from drivers.mavlink import fastcodec
+    from drivers.mavlink.frames import FrameEncoder
+
+    def fields_path(encoder, mav):
+        packets = []
+        for layout, fields in encoder.close_fields(t_s, part, eta, nu, accel):
+            packets.append(fastcodec.pack_fields(mav, layout, fields))
+            mav.seq = (mav.seq + 1) % 256
+        return packets
+
+    results = []
+    for close in (lambda encoder, mav: encoder.close_packets(mav, t_s, part, eta, nu, accel), fields_path):
+        encoder = FrameEncoder(origin, truth_every=truth_every)
+        encoder._frames = frames_before
+        mav = dialect.MAVLink(None, srcSystem=system, srcComponent=component)
+        mav.seq = seq
+        try:
+            with np.errstate(invalid="ignore", over="ignore"):
+                results.append(("packets", close(encoder, mav), mav.seq, encoder._frames))
+        except (struct.error, TypeError, ValueError, OverflowError) as exc:
+            results.append(("error", type(exc).__name__))
+    _same("close_packets", results[0], results[1])
+    return "rejected" if results[1][0] == "error" else "accepted"
+
+
 # ------------------------------------------------------------------------------------------
 # DroneCAN
 

@@ -16,6 +16,7 @@ as they do on a link (a mission upload spans messages, DroneCAN transfers span f
 from __future__ import annotations
 
 import gc
+import random
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -527,6 +528,64 @@ def _pack_controls_feed(_state, given) -> Outcome:
     return pack_controls_pair(channels, t_s, pwm, armed=armed, lockstep=lockstep, seq=seq, system=system, component=component)
 
 
+def _answer_lane_setup():
+    from drivers.mavlink.hil import ActuatorChannels
+    from fuzz.crosscheck import AnswerLanePair
+
+    rng = random.Random("answer lane channels")
+    n = 8
+    return AnswerLanePair(ActuatorChannels(tuple(rng.sample(range(16), n)), np.array([rng.uniform(1400.0, 1600.0) for _ in range(n)]),
+                                           np.array([rng.uniform(300.0, 500.0) for _ in range(n)])))
+
+
+def _answer_datagram(rng, _state) -> bytes:
+    """A HIL_ACTUATOR_CONTROLS alone (edge controls, stamps, flags and modes; trailing zeros
+    cut), from one of a few senders, or damaged, cut, with another message, or another
+    hot datagram."""
+    from drivers.mavlink.protocol import dialect
+
+    roll = rng.random()
+    if roll < 0.15:
+        return inputs.hot_datagram(rng)
+    controls = [inputs.edge_float(rng, "f") if rng.random() < 0.3 else (rng.uniform(-1.2, 1.2) if rng.random() < 0.7 else 0.0) for _ in range(16)]
+    msg = dialect.MAVLink_hil_actuator_controls_message(inputs.edge_int(rng, "Q"), controls, inputs.edge_int(rng, "B"), inputs.edge_int(rng, "Q"))
+    mav = dialect.MAVLink(None, srcSystem=rng.choice((1, 1, 2)), srcComponent=rng.choice((1, 1, 190)))
+    mav.seq = rng.getrandbits(8)
+    packet = bytes(msg.pack(mav))
+    roll = rng.random()
+    if roll < 0.6:
+        return packet
+    if roll < 0.8:
+        return inputs.mutate(rng, packet)
+    return packet + inputs.valid_packet(rng) if rng.random() < 0.5 else inputs.valid_packet(rng) + packet
+
+
+def _close_packets_input(rng, _state):
+    """A frame's close: poses and rates from everyday to float64's edges, missing sensors,
+    stamps from negative to huge, a frame count for the truth's schedule."""
+    from drivers.mavlink.frames import SampleFields
+    from drivers.mavlink.hil import Origin
+
+    def vector(size: int, scale: float):
+        return np.array([rng.gauss(0.0, scale) if rng.random() < 0.85 else inputs.edge_float(rng, "d") for _ in range(size)])
+
+    origin = Origin(rng.uniform(-80.0, 80.0), rng.uniform(-180.0, 180.0), rng.uniform(-10.0, 500.0))
+    part = SampleFields([], None if rng.random() < 0.3 else (rng.uniform(9e4, 3e6) if rng.random() < 0.85 else inputs.edge_float(rng, "d")),
+                        None if rng.random() < 0.3 else vector(3, 1.0), None if rng.random() < 0.3 else vector(3, 10.0))
+    t_s = rng.uniform(0.0, 1e4) if rng.random() < 0.9 else rng.choice((0.0, -1e-6, -3.0, 9.3e12, 1.9e13, 1e300, float("nan")))
+    scale = 10.0 ** rng.randint(-2, 4)
+    accel = None if rng.random() < 0.3 else vector(3, 10.0 * scale)
+    return (origin, rng.choice((1, 2, 10)), rng.randint(0, 30), t_s, part, vector(6, scale), vector(6, scale), accel,
+            rng.getrandbits(8), inputs.edge_int(rng, "B"), inputs.edge_int(rng, "B"))
+
+
+def _close_packets_feed(_state, given) -> Outcome:
+    from fuzz.crosscheck import close_packets_pair
+
+    origin, truth_every, frames_before, t_s, part, eta, nu, accel, seq, system, component = given
+    return close_packets_pair(origin, truth_every, frames_before, t_s, part, eta, nu, accel, seq=seq, system=system, component=component)
+
+
 def _raw_command_encode_input(rng, _state):
     return inputs.raw_command_values(rng), rng.randint(1, 127), rng.randint(0, 40), rng.randint(0, 31)
 
@@ -561,6 +620,8 @@ def _fast_targets() -> list[Target]:
         Target("fast.mavlink.pack", _pair_setup, _fast_pack_input, _fast_pack_feed),
         Target("fast.mavlink.pack_wire", _pair_setup, _fast_pack_input, _fast_pack_wire_feed),
         Target("fast.mavlink.pack_controls", lambda: None, _pack_controls_input, _pack_controls_feed),
+        Target("fast.mavlink.answer_lane", _answer_lane_setup, _answer_datagram, lambda s, d: s.feed(d)),
+        Target("fast.mavlink.close_packets", lambda: None, _close_packets_input, _close_packets_feed),
         Target("fast.dronecan.raw_command_encode", lambda: None, _raw_command_encode_input, _raw_command_encode_feed),
         Target("fast.dronecan.raw_command_decode", lambda: None, lambda rng, _s: inputs.dronecan_payload(rng, RAW),
                lambda _s, p: crosscheck.raw_command_decode(p)),

@@ -413,6 +413,17 @@ CONTROLS_AT = (*field_offsets(BY_NAME["HIL_ACTUATOR_CONTROLS"], {"time_usec": "Q
 
 
 @njit(cache=True)
+def uint_at(buf, at, nbytes, end):
+    """The little-endian unsigned ``nbytes`` at ``buf[at:]`` (uint8 array), as a uint64;
+    bytes from ``end`` on read as 0 (the zeros MAVLink 2 cut from a payload's end)."""
+    value = np.uint64(0)
+    for b in range(nbytes):
+        if at + b < end:
+            value |= np.uint64(buf[at + b]) << np.uint64(8 * b)
+    return value
+
+
+@njit(cache=True)
 def _put_uint(buf, at, value, nbytes):
     for b in range(nbytes):
         buf[at + b] = (value >> (8 * b)) & 0xFF
@@ -441,20 +452,30 @@ def pack_controls(pwm, index, neutral, half_range, time_usec, flags, mode, heade
             return -1
         _put_uint(out, payload + controls_at + 4 * index[i], np.int64(np.float32(v).view(np.uint32)), 4)
     out[payload + mode_at] = mode
+    return frame_into(out, 0, size, msg_id, crc_extra, header[0], header[1], header[2])
+
+
+@njit(cache=True)
+def frame_into(out, start, size, msg_id, crc_extra, seq, system, component):
+    """The unsigned MAVLink 2 packet around the full payload of ``size`` bytes at
+    ``out[start + 10:]``, as pymavlink frames it: trailing zeros dropped (one byte kept),
+    the header with ``seq``, ``system``, ``component`` and ``msg_id`` at ``out[start:]``,
+    the CRC with ``crc_extra`` after the payload. Returns the packet's length."""
+    payload = start + 10  # after the header
     plen = size
     while plen > 1 and out[payload + plen - 1] == 0:  # MAVLink 2 drops trailing zeros, keeping one byte
         plen -= 1
-    out[0] = 0xFD
-    out[1] = plen
-    out[2] = 0
-    out[3] = 0
-    out[4] = header[0]
-    out[5] = header[1]
-    out[6] = header[2]
-    _put_uint(out, 7, msg_id, 3)
-    crc = x25_crc(out, 1, payload + plen, crc_extra)
+    out[start] = 0xFD
+    out[start + 1] = plen
+    out[start + 2] = 0
+    out[start + 3] = 0
+    out[start + 4] = seq
+    out[start + 5] = system
+    out[start + 6] = component
+    _put_uint(out, start + 7, msg_id, 3)
+    crc = x25_crc(out, start + 1, payload + plen, crc_extra)
     _put_uint(out, payload + plen, crc, 2)
-    return payload + plen + CRC_LEN
+    return 10 + plen + CRC_LEN
 
 
 #: name → a subclass of the dialect's class whose ``pack`` is the fast encoder

@@ -141,6 +141,7 @@ class FrameEncoder:
     _frames: int = 0
     _truth: collections.OrderedDict = field(default_factory=collections.OrderedDict, repr=False)
     _dvl_last: tuple | None = field(default=None, repr=False)  # (t_usec, eta (6,)) of the last report
+    _closing: tuple | None = field(default=None, repr=False)  # close_packets' buffers and the origin's constants
 
     def _remember(self, t_s: float, eta_ned: np.ndarray, nu_body: np.ndarray) -> None:
         t_usec = hil.usec(t_s)
@@ -251,6 +252,61 @@ class FrameEncoder:
         out.append((hil.SENSOR_LAYOUT, hil.hil_sensor_fields(t_s, specific_force_body=part.accel, rates_body=part.gyro, mag_body_gauss=mag,
                                                              pressure_pa=part.pressure)))
         return out
+
+    def close_packets(
+        self, mav, t_s: float, part: "SampleFields", eta_ned: np.ndarray, nu_body: np.ndarray, specific_force_body: np.ndarray | None = None
+    ) -> list[bytes]:
+        """The packets of :meth:`close_fields`'s truth and HIL_SENSOR (not the part's own
+        messages), packed by ``mav`` as a link's ``send_many_fields`` packs them: sequence
+        numbers from ``mav.seq`` on, moved past each. For unsigned MAVLink 2 in one compiled
+        call (:func:`_pack_closing`), the same bytes; else, or for a value pymavlink refuses
+        or that is not finite, through :meth:`close_fields` and ``pack_fields``."""
+        t_usec = hil.usec(t_s)
+        eta = np.asarray(eta_ned, dtype=np.float64)
+        nu = np.asarray(nu_body, dtype=np.float64)
+        if self._closing is None or self._closing[0] is not self.origin:
+            o = self.origin
+            # Origin.to_global's constants, as it computes them (math.degrees is x times this)
+            constants = np.array([o.lat_deg, o.lon_deg, o.alt_m, hil.EARTH_RADIUS_M, hil.EARTH_RADIUS_M * math.cos(math.radians(o.lat_deg)), math.degrees(1.0)])
+            self._closing = (o, constants, np.zeros(160, dtype=np.uint8), np.zeros(2, dtype=np.int64), np.zeros(3, dtype=np.int64), np.zeros(4, dtype=np.bool_))
+        _, constants, out, lengths, header, sensor = self._closing
+        accel_truth = _ZERO3 if specific_force_body is None else np.asarray(specific_force_body, dtype=np.float64)
+        accel = _ZERO3 if part.accel is None else np.asarray(part.accel, dtype=np.float64)
+        gyro = _ZERO3 if part.gyro is None else np.asarray(part.gyro, dtype=np.float64)
+        shaped = eta.shape == nu.shape == (6,) and accel_truth.shape == accel.shape == gyro.shape == (3,)
+        if shaped and not mav.signing.sign_outgoing and fastcodec.WIRE_V2 and 0 <= t_usec < 1 << 63:
+            header[0], header[1], header[2] = mav.seq, mav.srcSystem, mav.srcComponent
+            sensor[0], sensor[1], sensor[2] = part.accel is not None, part.gyro is not None, part.pressure is not None
+            sensor[3] = specific_force_body is not None
+            count = _pack_closing(
+                t_usec, self._frames % self.truth_every == 0, eta, nu, accel_truth, sensor, accel, gyro,
+                0.0 if part.pressure is None else (float(part.pressure) or 0.0), constants, EARTH_FIELD_NED_GAUSS, header,  # -0.0 sent as 0.0, as close_fields
+                _TRUTH_AT, _SENSOR_AT, _CLOSING_IDS, _SENSOR_BITS, out, lengths,
+            )
+            if count > 0:
+                self._frames += 1
+                packets, start = [], 0
+                for k in range(count):
+                    end = start + int(lengths[k])
+                    packets.append(out[start:end].tobytes())
+                    start = end
+                mav.seq = (mav.seq + count) % 256
+                return packets
+        packets = []
+        for layout, fields in self.close_fields(t_s, SampleFields([], part.pressure, part.gyro, part.accel), eta_ned, nu_body, specific_force_body):
+            packets.append(fastcodec.pack_fields(mav, layout, fields))
+            mav.seq = (mav.seq + 1) % 256
+        return packets
+
+
+_ZERO3 = np.zeros(3)
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) :func:`_pack_closing`: a throwaway encoder's
+    close of a frame."""
+    encoder = FrameEncoder(Origin(0.0, 0.0))
+    encoder.close_packets(dialect.MAVLink(None), 0.0, SampleFields([], 1e5, np.zeros(3), np.zeros(3)), np.zeros(6), np.zeros(6), np.zeros(3))
 
 
 @dataclass(frozen=True)
@@ -375,6 +431,8 @@ class LaneFrame:
     rows: np.ndarray  # (k, ROW_COLUMNS): the ATTITUDE samples, in order
     sensor_time_usec: int
     sensor: np.ndarray  # (0..3, ROW_COLUMNS): the HIL_SENSOR's pressure, gyro and IMU samples
+    #: ``rows`` then ``sensor``, one array (the two pushed at once once the tick is accepted)
+    all_rows: np.ndarray
 
 
 class FrameLane:
@@ -441,7 +499,7 @@ class FrameLane:
         c.samples += n
         packets = [datagram[start : start + fastcodec.HEADER_LEN + plen + fastcodec.CRC_LEN] for start, _kind, plen in frames[:count].tolist()]
         sensor = int(tallies[T_SENSOR_ROWS])
-        return LaneFrame(packets, rows[:n], int(tallies[T_TICK]), rows[n : n + sensor])
+        return LaneFrame(packets, rows[:n], int(tallies[T_TICK]), rows[n : n + sensor], rows[: n + sensor])
 
     def sensor_rows(self, frame: "LaneFrame") -> np.ndarray:
         """The closing HIL_SENSOR's samples as rows (pressure, gyro, IMU, as
@@ -467,13 +525,9 @@ _LANE_OFFSETS = np.array(
 
 @njit(cache=True)
 def _uint_at(buf, at, nbytes, end):
-    """The little-endian unsigned ``nbytes`` at ``at``; bytes from ``end`` on read as 0 (the
-    zeros MAVLink 2 cut from a payload's end)."""
-    value = 0
-    for b in range(nbytes):
-        if at + b < end:
-            value |= np.int64(buf[at + b]) << (8 * b)
-    return value
+    """:func:`~drivers.mavlink.fastcodec.uint_at` as an int64 (a stamp past 2⁶³ wraps, as
+    the lane's int64 tallies hold it)."""
+    return np.int64(fastcodec.uint_at(buf, at, nbytes, end))
 
 
 @njit(cache=True)
@@ -539,3 +593,134 @@ def _lane_rows(buf, frames, count, codes, offsets, slots, rows, tallies):
             tallies[T_TICK] = t_usec
             tallies[T_SENSOR_ROWS] = m - n
     return n
+
+
+# ------------------------------------------------------------------------------------------
+# the frame's close, packed in one compiled call
+
+#: the payload offsets _pack_closing writes: HIL_STATE_QUATERNION's, then HIL_SENSOR's
+#: (pymavlink's codes checked at import; the fields it leaves 0 are not listed)
+_TRUTH_AT = np.array(
+    fastcodec.field_offsets(TRUTH_LAYOUT, {"time_usec": "Q", "attitude_quaternion": "4f", "rollspeed": "f", "pitchspeed": "f", "yawspeed": "f",
+                                           "lat": "i", "lon": "i", "alt": "i", "vx": "h", "vy": "h", "vz": "h", "xacc": "h", "yacc": "h", "zacc": "h"}),
+    dtype=np.int64,
+)
+_SENSOR_AT = np.array(
+    fastcodec.field_offsets(hil.SENSOR_LAYOUT, {"time_usec": "Q", "xacc": "f", "yacc": "f", "zacc": "f", "xgyro": "f", "ygyro": "f", "zgyro": "f",
+                                                "xmag": "f", "ymag": "f", "zmag": "f", "abs_pressure": "f", "fields_updated": "I"}),
+    dtype=np.int64,
+)
+#: (msg id, CRC extra, full payload size) of HIL_STATE_QUATERNION and of HIL_SENSOR
+_CLOSING_IDS = np.array([TRUTH_LAYOUT.msg_id, TRUTH_LAYOUT.crc_extra, TRUTH_LAYOUT.size,
+                         hil.SENSOR_LAYOUT.msg_id, hil.SENSOR_LAYOUT.crc_extra, hil.SENSOR_LAYOUT.size], dtype=np.int64)
+#: what HIL_SENSOR's fields_updated says: accelerometer, gyro, magnetometer, absolute pressure
+_SENSOR_BITS = np.array([hil.ACCEL_BITS, hil.GYRO_BITS, hil.MAG_BITS, hil.ABS_PRESSURE_BIT], dtype=np.int64)
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
+@njit(cache=True)
+def _put_f32(out, at, v):
+    """``v`` as ``struct``'s "f" packs it (nearest float32); False where the Python path must
+    say what it makes of it (not finite, or too large for a float32)."""
+    if not (abs(v) <= _FLOAT32_MAX * 2.0):  # NaN too
+        return False
+    f = np.float32(v)
+    if not np.isfinite(f):
+        return False
+    fastcodec._put_uint(out, at, np.int64(f.view(np.uint32)), 4)
+    return True
+
+
+@njit(cache=True)
+def _put_rounded(out, at, v, lo, hi, nbytes):
+    """round(v) (half to even, as Python's) into a signed integer of ``nbytes`` held to [lo,
+    hi] by clamping when ``nbytes`` is 2 (the int16 fields); False for a value out of a
+    32-bit field's range or not finite (the Python path refuses or raises)."""
+    if not (abs(v) < 1e18):  # NaN and inf too
+        return False
+    if nbytes == 2:
+        r = hi if v > hi else lo if v < lo else round(v)
+    else:
+        r = round(v)
+        if r < lo or r > hi:
+            return False
+    fastcodec._put_uint(out, at, r & ((1 << (8 * nbytes)) - 1), nbytes)
+    return True
+
+
+@njit(cache=True)
+def _pack_closing(t_usec, truth, eta, nu, accel_truth, sensor, accel, gyro, pressure_pa, origin, earth_field, header, truth_at, sensor_at,
+                  ids, bits, out, lengths):
+    """:meth:`FrameEncoder.close_fields`'s truth (``truth`` true) and HIL_SENSOR packed as
+    pymavlink packs them, into ``out`` one after the other; ``lengths`` takes each packet's
+    length. ``sensor`` flags the fresh accelerometer, gyro and pressure (the magnetometer is
+    always sent) and the truth's accelerations ``accel_truth`` (without, 0 sent). ``origin`` is (lat°, lon°, alt m,
+    Earth radius, the east scale R cos(lat0), degrees per radian); ``header`` (seq, system,
+    component), the truth's first. Returns the packets' count, or −1 where the Python path
+    must pack (a value pymavlink refuses or that is not finite)."""
+    phi, theta, psi = eta[3], eta[4], eta[5]
+    seq, system, component = header[0], header[1], header[2]
+    start = 0
+    count = 0
+    if not 0 <= t_usec:
+        return -1
+    if truth:
+        size = ids[2]
+        at = start + 10
+        for i in range(size):
+            out[at + i] = 0
+        fastcodec._put_uint(out, at + truth_at[0], t_usec, 8)
+        cr, sr = math.cos(phi / 2), math.sin(phi / 2)
+        cp, sp = math.cos(theta / 2), math.sin(theta / 2)
+        cy, sy = math.cos(psi / 2), math.sin(psi / 2)
+        q0 = cr * cp * cy + sr * sp * sy
+        q1 = sr * cp * cy - cr * sp * sy
+        q2 = cr * sp * cy + sr * cp * sy
+        q3 = cr * cp * sy - sr * sp * cy
+        ok = _put_f32(out, at + truth_at[1], q0) and _put_f32(out, at + truth_at[1] + 4, q1)
+        ok = ok and _put_f32(out, at + truth_at[1] + 8, q2) and _put_f32(out, at + truth_at[1] + 12, q3)
+        for j in range(3):
+            ok = ok and _put_f32(out, at + truth_at[2 + j], nu[3 + j])
+        lat = origin[0] + (eta[0] / origin[3]) * origin[5]
+        lon = origin[1] + (eta[1] / origin[4]) * origin[5]
+        ok = ok and _put_rounded(out, at + truth_at[5], lat * 1e7, -(1 << 31), (1 << 31) - 1, 4)
+        ok = ok and _put_rounded(out, at + truth_at[6], lon * 1e7, -(1 << 31), (1 << 31) - 1, 4)
+        ok = ok and _put_rounded(out, at + truth_at[7], (origin[2] - eta[2]) * 1000.0, -(1 << 31), (1 << 31) - 1, 4)
+        v_ned = np.dot(Rzyx(phi, theta, psi), nu[0:3])
+        for j in range(3):
+            ok = ok and _put_rounded(out, at + truth_at[8 + j], v_ned[j] * 100.0, -32768, 32767, 2)
+        if sensor[3]:
+            for j in range(3):
+                ok = ok and _put_rounded(out, at + truth_at[11 + j], accel_truth[j] / GRAVITY * 1000.0, -32768, 32767, 2)
+        if not ok:
+            return -1
+        lengths[count] = fastcodec.frame_into(out, start, size, ids[0], ids[1], seq, system, component)
+        start += lengths[count]
+        count += 1
+        seq = (seq + 1) % 256
+    size = ids[5]
+    at = start + 10
+    for i in range(size):
+        out[at + i] = 0
+    fastcodec._put_uint(out, at + sensor_at[0], t_usec, 8)
+    fields = bits[2]
+    ok = True
+    if sensor[0]:
+        fields |= bits[0]
+        for j in range(3):
+            ok = ok and _put_f32(out, at + sensor_at[1 + j], accel[j])
+    if sensor[1]:
+        fields |= bits[1]
+        for j in range(3):
+            ok = ok and _put_f32(out, at + sensor_at[4 + j], gyro[j])
+    mag = np.dot(Rzyx(phi, theta, psi).T, earth_field)
+    for j in range(3):
+        ok = ok and _put_f32(out, at + sensor_at[7 + j], mag[j])
+    if sensor[2]:
+        fields |= bits[3]
+        ok = ok and _put_f32(out, at + sensor_at[10], pressure_pa / 100.0)
+    if not ok:
+        return -1
+    fastcodec._put_uint(out, at + sensor_at[11], fields, 4)
+    lengths[count] = fastcodec.frame_into(out, start, size, ids[3], ids[4], seq, system, component)
+    return count + 1

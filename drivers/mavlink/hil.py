@@ -29,6 +29,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from autopilot.errors import ConfigError
 from autopilot.estimation.samples import DvlSample, GpsSample, GyroSample, ImuSample, PressureSample, UsblSample
@@ -424,6 +425,73 @@ class ActuatorCommand:
     commands_norm: np.ndarray  # (16,)
     armed: bool
     lockstep: bool
+
+
+#: the payload offsets the answer lane reads (pymavlink's codes checked at import)
+_ANSWER_AT = np.array(fastcodec.field_offsets(ACTUATOR_LAYOUT, {"time_usec": "Q", "flags": "Q", "controls": "16f", "mode": "B"}), dtype=np.int64)
+
+
+@dataclass(frozen=True)
+class AnswerFrame:
+    """A lockstep answer read by :class:`AnswerLane`, without a message: what
+    :func:`actuator_command` makes of its HIL_ACTUATOR_CONTROLS, and the thrusters' pulses
+    :meth:`ActuatorChannels.pwm_us` makes of its controls. ``packets``: the one packet (for
+    the tlog)."""
+
+    packets: list[bytes]
+    time_usec: int
+    flags: int
+    armed: bool
+    pwm_us: np.ndarray  # (n,) µs, from the controls as actuator_command holds them (NaN 0, within ±1)
+
+
+class AnswerLane:
+    """The simulator's reading of a lockstep answer: a datagram of one whole unsigned
+    MAVLink 2 HIL_ACTUATOR_CONTROLS with a good CRC (``parser.take_frames`` checks it and
+    counts it as its ``parse`` would) read in one compiled call (:func:`_read_answer`)
+    into an :class:`AnswerFrame`; any other datagram None, for the messages path."""
+
+    def __init__(self, parser, channels: ActuatorChannels) -> None:
+        self.parser = parser
+        self.channels = channels
+        self._kind = [layout.name for layout in fastcodec.LAYOUTS].index(ACTUATOR_LAYOUT.name)
+        self._kinds = frozenset((self._kind,))
+        self._frames = np.zeros((fastcodec.MAX_FRAMES, 3), dtype=np.int64)
+        self._words = np.zeros(3, dtype=np.uint64)  # time_usec, flags, mode
+        self.frames = 0
+        # compiled now (or loaded from numba's cache), before the first answer: on a
+        # read-only buffer, as a datagram's bytes are (numba compiles each apart)
+        _read_answer(np.frombuffer(bytes(fastcodec.HEADER_LEN + ACTUATOR_LAYOUT.size), dtype=np.uint8), 0, ACTUATOR_LAYOUT.size, _ANSWER_AT,
+                     channels._index, channels.neutral_pwm_us, channels.half_range_us, np.empty(channels.n), self._words)
+
+    def take(self, datagram: bytes) -> AnswerFrame | None:
+        if not datagram or self.parser.take_frames(datagram, self._kinds, self._frames, closing=self._kind) != 1:
+            return None
+        self.frames += 1
+        start, _kind, plen = self._frames[0].tolist()
+        c = self.channels
+        pwm = np.empty(c.n)
+        words = self._words
+        _read_answer(np.frombuffer(datagram, dtype=np.uint8), start, plen, _ANSWER_AT, c._index, c.neutral_pwm_us, c.half_range_us, pwm, words)
+        time_usec, flags, mode = words.tolist()
+        return AnswerFrame([datagram], time_usec, flags, bool(mode & dialect.MAV_MODE_FLAG_SAFETY_ARMED), pwm)
+
+
+@njit(cache=True)
+def _read_answer(buf, start, plen, at, index, neutral, half_range, pwm, words):
+    """HIL_ACTUATOR_CONTROLS's payload (``plen`` bytes after the header at ``start``; the
+    zeros MAVLink 2 cut from its end read as 0): its stamp, flags and mode into ``words``,
+    and thruster i's pulse ``neutral + control[index[i]] · half_range`` into ``pwm``, each
+    control as :func:`actuator_command` holds it (NaN 0, clipped to ±1)."""
+    payload = start + fastcodec.HEADER_LEN
+    end = payload + plen
+    words[0] = fastcodec.uint_at(buf, payload + at[0], 8, end)
+    words[1] = fastcodec.uint_at(buf, payload + at[1], 8, end)
+    words[2] = fastcodec.uint_at(buf, payload + at[3], 1, end)
+    for i in range(index.shape[0]):
+        v = np.float64(np.uint32(fastcodec.uint_at(buf, payload + at[2] + 4 * index[i], 4, end)).view(np.float32))
+        v = 0.0 if v != v else -1.0 if v < -1.0 else 1.0 if v > 1.0 else v
+        pwm[i] = neutral[i] + v * half_range[i]
 
 
 def actuator_command(msg) -> ActuatorCommand:

@@ -288,15 +288,19 @@ class UdpLink:
             mav.seq = (mav.seq + 1) % 256
         return self._send_packets(packets)
 
-    def send_many_fields(self, frame) -> bytes | None:
+    def send_many_fields(self, frame, closing=None) -> bytes | None:
         """:meth:`send_many` for messages given as (layout, field values) pairs (a
         :class:`~drivers.mavlink.frames.FrameEncoder`'s ``encode_fields``), packed without
-        building them (:func:`~drivers.mavlink.fastcodec.pack_fields`)."""
+        building them (:func:`~drivers.mavlink.fastcodec.pack_fields`); then, with
+        ``closing``, the packets ``closing(mav)`` packs (moving the sequence past each: a
+        ``FrameEncoder.close_packets``), in the same datagram."""
         mav = self.mav
         packets = []
         for layout, fields in frame:
             packets.append(fastcodec.pack_fields(mav, layout, fields))
             mav.seq = (mav.seq + 1) % 256
+        if closing is not None:
+            packets.extend(closing(mav))
         return self._send_packets(packets)
 
     def _send_packets(self, packets: list) -> bytes | None:
@@ -409,7 +413,10 @@ class UdpLink:
                         for packet in frame.packets:
                             self._log(packet)
                     out.append(frame)
-                    continue
+                    # a lockstep peer sends one frame a step: no second look (a read that
+                    # finds nothing raises, and costs about as much as a poll); what else
+                    # waits keeps the socket readable for the pilot's next turn
+                    break
             messages = self.parser.parse(data)
             if prof is not None:
                 prof.lap("decode")

@@ -374,7 +374,12 @@ class Pilot:
             return False
         if not self.decoder.accept_tick(t_usec):
             return False
-        self._pending.append(self.lane.sensor_rows(frame))
+        sensor = self.lane.sensor_rows(frame)
+        pending = self._pending
+        if len(frame.rows) and pending[-1] is frame.rows:
+            pending[-1] = frame.all_rows  # the attitudes and the HIL_SENSOR's samples in one push, in order
+        else:
+            pending.append(sensor)
         if prof is not None:
             prof.lap("decode")
         return self._close_frame(t_usec / 1e6, now)

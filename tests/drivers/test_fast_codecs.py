@@ -16,7 +16,7 @@ from pymavlink.generator.mavcrc import x25crc
 
 from drivers.can import fast_dronecan
 from drivers.can.dronecan_codec import DroneCanNode, RawCommand, raw_command
-from drivers.mavlink import fastcodec, hil
+from drivers.mavlink import fastcodec, frames, hil
 from drivers.mavlink.parser import DatagramParser
 from drivers.mavlink.protocol import dialect
 from fuzz import crosscheck, inputs
@@ -29,6 +29,8 @@ SLICE = {
     "fast.mavlink.pack": 2000,
     "fast.mavlink.pack_wire": 2000,
     "fast.mavlink.pack_controls": 2000,
+    "fast.mavlink.answer_lane": 2000,
+    "fast.mavlink.close_packets": 2000,
     "fast.dronecan.raw_command_encode": 2000,
     "fast.dronecan.raw_command_decode": 2000,
     "fast.dronecan.esc_status_decode": 2000,
@@ -41,6 +43,7 @@ SLICE = {
 def compiled():
     fastcodec.warm_up()
     fast_dronecan.warm_up()
+    frames.warm_up()
 
 
 @pytest.mark.parametrize("name", sorted(SLICE))

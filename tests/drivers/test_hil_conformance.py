@@ -82,7 +82,9 @@ def fly() -> dict:
     autopilot = build_autopilot(scenario, "computed-torque")
     dvl = next(m for m in est.sensors if m.kind == "dvl")
     encoder = FrameEncoder(origin_of(scenario), dvl_period_s=1.0 / dvl.rate_hz)
+    closing_encoder = FrameEncoder(origin_of(scenario), dvl_period_s=1.0 / dvl.rate_hz)  # as the simulator closes its frames
     sender = mavlink2.MAVLink(None, 1, mavlink2.MAV_COMP_ID_IMU)
+    counted, reference_sender = mavlink2.MAVLink(None, 1, mavlink2.MAV_COMP_ID_IMU), mavlink2.MAVLink(None, 1, mavlink2.MAV_COMP_ID_IMU)
     parser = mavlink2.MAVLink(None)
     parser.robust_parsing = False
     steps = int(round(DURATION_S / scenario.step_s))
@@ -102,6 +104,22 @@ def fly() -> dict:
         reference = b"".join(bytes(layout.cls(*fields).pack(sender)) for layout, fields in frame)
         if data != reference:
             mismatched.append(now)
+        # the simulator's own frame: the samples' messages packed from their fields, then the
+        # truth and HIL_SENSOR packed in one compiled call, sequence numbers counting on;
+        # against pymavlink's classes packing the same fields in turn
+        closing_encoder.remember(now, vehicle.eta_ned, vehicle.nu_body)
+        part = closing_encoder.sample_fields(samples)
+        packets = []
+        for layout, fields in part.messages:
+            packets.append(pack_fields(counted, layout, fields))
+            counted.seq = (counted.seq + 1) % 256
+        packets += closing_encoder.close_packets(counted, now, part, vehicle.eta_ned, vehicle.nu_body, accel)
+        expected = []
+        for layout, fields in frame:
+            expected.append(bytes(layout.cls(*fields).pack(reference_sender)))
+            reference_sender.seq = (reference_sender.seq + 1) % 256
+        if packets != expected:
+            mismatched.append(("closed", now))
         kinds.update(layout.name for layout, _ in frame)
         frames.append(parser.parse_buffer(data) or [])
         autopilot.push(samples, now)
@@ -141,7 +159,8 @@ def _backward_specific_force(run, k: int, r_body: np.ndarray) -> np.ndarray:
 
 
 def test_the_frames_are_the_bytes_pymavlink_packs(run):
-    """What the simulator sends (fields packed without messages) is byte for byte what
+    """What the simulator sends (fields packed without messages, and the truth and
+    HIL_SENSOR packed in one compiled call, FrameEncoder.close_packets) is byte for byte what
     pymavlink's generated classes pack, for every message kind of the frame."""
     assert run["kinds"] >= {"HIL_SENSOR", "ATTITUDE", "VISION_POSITION_DELTA", "VISION_POSITION_ESTIMATE", "HIL_STATE_QUATERNION"}, run["kinds"]
     assert run["mismatched"] == []
