@@ -52,6 +52,17 @@ def skew(a):
 
 
 @njit(cache=True)
+def quaternion_wxyz(phi, theta, psi):
+    """The unit quaternion (w, x, y, z), as a tuple, of the rotation body → NED for ZYX
+    Euler angles (the half-angle products; plain Python floats in, the same floats out as
+    the same expressions in Python: the tests hold it)."""
+    cr, sr = math.cos(phi / 2), math.sin(phi / 2)
+    cp, sp = math.cos(theta / 2), math.sin(theta / 2)
+    cy, sy = math.cos(psi / 2), math.sin(psi / 2)
+    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
+
+
+@njit(cache=True)
 def Rzyx(phi, theta, psi):
     """R_zyx, the rotation body (FRD) → NED for ZYX Euler angles (Fossen eq. 2.18)."""
     cphi = math.cos(phi)

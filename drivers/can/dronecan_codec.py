@@ -39,6 +39,7 @@ from dronecan import transport
 from autopilot.counters import Counters
 from autopilot.model.thrust_curve import RAW_COMMAND_MAX
 from autopilot.estimation.samples import AttitudeSample, GyroSample, PressureSample
+from autopilot.model.kinematics import quaternion_wxyz
 from drivers.can import fast_dronecan
 from drivers.can.bus import CanFrame
 
@@ -347,13 +348,7 @@ def ahrs_solution(t_usec: int, rpy_rad: np.ndarray, rates_body: np.ndarray):
 
 def quaternion_xyzw(phi: float, theta: float, psi: float) -> list[float]:
     """Body-to-NED quaternion (x, y, z, w) of the zyx Euler angles."""
-    cr, sr = math.cos(phi / 2), math.sin(phi / 2)
-    cp, sp = math.cos(theta / 2), math.sin(theta / 2)
-    cy, sy = math.cos(psi / 2), math.sin(psi / 2)
-    w = cr * cp * cy + sr * sp * sy
-    x = sr * cp * cy - cr * sp * sy
-    y = cr * sp * cy + sr * cp * sy
-    z = cr * cp * sy - sr * sp * cy
+    w, x, y, z = quaternion_wxyz(phi, theta, psi)
     return [x, y, z, w]
 
 

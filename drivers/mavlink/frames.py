@@ -45,7 +45,7 @@ from autopilot.estimation.samples import (
     UsblSample,
 )
 from autopilot.model.constants import GRAVITY
-from autopilot.model.kinematics import Rzyx
+from autopilot.model.kinematics import Rzyx, quaternion_wxyz
 from drivers.mavlink import fastcodec, hil
 from drivers.mavlink.fastcodec import BY_NAME, FAST_CLASSES
 from drivers.mavlink.hil import Origin
@@ -62,10 +62,7 @@ TRUTH_LAYOUT = BY_NAME["HIL_STATE_QUATERNION"]
 
 
 def _quaternion(phi: float, theta: float, psi: float) -> list[float]:
-    cr, sr = math.cos(phi / 2), math.sin(phi / 2)
-    cp, sp = math.cos(theta / 2), math.sin(theta / 2)
-    cy, sy = math.cos(psi / 2), math.sin(psi / 2)
-    return [cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy]
+    return list(quaternion_wxyz(phi, theta, psi))
 
 
 def hil_state_quaternion(t_s: float, eta_ned: np.ndarray, nu_body: np.ndarray, origin: Origin, specific_force_body: np.ndarray | None = None):
@@ -670,13 +667,7 @@ def _pack_closing(t_usec, truth, eta, nu, accel_truth, sensor, accel, gyro, pres
         for i in range(size):
             out[at + i] = 0
         fastcodec._put_uint(out, at + truth_at[0], t_usec, 8)
-        cr, sr = math.cos(phi / 2), math.sin(phi / 2)
-        cp, sp = math.cos(theta / 2), math.sin(theta / 2)
-        cy, sy = math.cos(psi / 2), math.sin(psi / 2)
-        q0 = cr * cp * cy + sr * sp * sy
-        q1 = sr * cp * cy - cr * sp * sy
-        q2 = cr * sp * cy + sr * cp * sy
-        q3 = cr * cp * sy - sr * sp * cy
+        q0, q1, q2, q3 = quaternion_wxyz(phi, theta, psi)
         ok = _put_f32(out, at + truth_at[1], q0) and _put_f32(out, at + truth_at[1] + 4, q1)
         ok = ok and _put_f32(out, at + truth_at[1] + 8, q2) and _put_f32(out, at + truth_at[1] + 12, q3)
         for j in range(3):

@@ -272,3 +272,28 @@ def test_euler_principal_is_the_same_attitude_in_the_reported_ranges():
         assert math.isclose(pitch, y, abs_tol=1e-9)
         assert abs(ssa(roll - x)) < 1e-7 and abs(ssa(yaw - z)) < 1e-7
     assert euler_principal(0.1, 0.2, 0.3) == (0.1, 0.2, 0.3)  # already in range: unchanged
+
+
+def test_the_compiled_euler_quaternion_gives_python_s_floats():
+    """quaternion_wxyz (compiled, called by the HIL and DroneCAN encoders and inside the
+    simulator's compiled frame close) returns the floats the same expressions give in
+    Python, to the bit, and a unit quaternion whose rotation is R_zyx."""
+    import random
+
+    from autopilot.model.kinematics import Rzyx, quaternion_wxyz
+
+    def in_python(phi, theta, psi):
+        cr, sr = math.cos(phi / 2), math.sin(phi / 2)
+        cp, sp = math.cos(theta / 2), math.sin(theta / 2)
+        cy, sy = math.cos(psi / 2), math.sin(psi / 2)
+        return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
+
+    rng = random.Random(17)
+    for _ in range(20000):
+        angles = [rng.uniform(-7.0, 7.0) if rng.random() < 0.9 else rng.choice([0.0, -0.0, 1e-300, math.pi, -math.pi, 1e10]) for _ in range(3)]
+        assert quaternion_wxyz(*angles) == in_python(*angles), angles
+    w, x, y, z = quaternion_wxyz(0.3, -0.2, 2.5)
+    R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                  [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                  [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+    np.testing.assert_allclose(R, Rzyx(0.3, -0.2, 2.5), atol=1e-15)
