@@ -77,6 +77,11 @@ STATUS_CAPS_SHIFT = 2
 STATUS_REFUSED = 1 << 5
 #: the wrench of the commands was recorded as the filter's input (``_record_input``)
 STATUS_RECORDED = 1 << 6
+#: the estimate is unhealthy or lacks a capability the mode needs: the loop's failsafes
+#: take the period on the readable path (nothing recorded)
+STATUS_HAND_BACK = 1 << 7
+#: the health the status word carries (``_health``): ok, degraded, unhealthy
+HEALTH_OK, HEALTH_DEGRADED, HEALTH_UNHEALTHY = 0, 1, 2
 STATUS_STALE_SHIFT = 8
 #: the most sensors the compiled path takes (their stale bits share the status word)
 MAX_COMPILED_SENSORS = 48
@@ -238,16 +243,16 @@ def advance_filter(x, P, in_t, in_tau, clock, out_x, p, settings, sensors, senso
 def _health(x_out, P, stale_bits, sensor_info, sigma2):
     """``NavigationFilter.health`` on the output prediction and the horizon's covariance."""
     if not (all_finite(x_out) and all_finite(P)):
-        return 2
+        return HEALTH_UNHEALTHY
     degraded = False
     for s in range(sensor_info.shape[0]):
         if stale_bits >> s & 1:
             if sensor_info[s, S_REQUIRED] != 0:
-                return 2
+                return HEALTH_UNHEALTHY
             degraded = True
     if degraded or max(P[0, 0], P[1, 1]) > sigma2:
-        return 1
-    return 0
+        return HEALTH_DEGRADED
+    return HEALTH_OK
 
 
 @njit(cache=True)
@@ -351,12 +356,12 @@ def cycle_kernel(
     pulses (n), saturated (n, 0 or 1), wrench of the commands (6)]; returns the status word
     (health, capabilities, refused, recorded).
 
-    With ``record``, the wrench of the commands, B f, is computed (by the BLAS numpy's
-    ``B @ f`` uses: the caller has checked they agree) and, unless the loop will hand the
-    period to the readable path (the law refused, the estimate unhealthy, or a capability
-    in ``needs_bits`` missing), recorded as the filter's input from ``t_now`` as its
-    ``_record_input`` records it (``lag``, ``lag_s``: its actuators' lag); STATUS_RECORDED
-    says it was."""
+    STATUS_HAND_BACK: the estimate is unhealthy or lacks a capability in ``needs_bits``
+    (the loop's failsafes then take the period). With ``record``, the wrench of the
+    commands, B f, is computed (by the BLAS numpy's ``B @ f`` uses: the caller has checked
+    they agree) and, unless the period is handed back, recorded as the filter's input from
+    ``t_now`` as its ``_record_input`` records it (``lag``, ``lag_s``: its actuators' lag);
+    STATUS_RECORDED says it was."""
     health, caps, stale_bits = advance_filter(x, P, in_t, in_tau, clock, out_x, p, settings, sensors, sensor_info, timeouts, last_seen, q, t_now, horizon, fused, gate)
     status = health | (caps << STATUS_CAPS_SHIFT) | (stale_bits << STATUS_STALE_SHIFT)
     n = f_min.shape[0]
@@ -378,10 +383,12 @@ def cycle_kernel(
         result[18 + n : 18 + 2 * n] = pwm
         for i in range(n):
             result[18 + 2 * n + i] = 1.0 if saturated[i] else 0.0
+    if health == HEALTH_UNHEALTHY or needs_bits & ~caps != 0:
+        status |= STATUS_HAND_BACK
     if record:
         tau_commanded = np.dot(B, result[18 : 18 + n])
         result[18 + 3 * n : 24 + 3 * n] = tau_commanded
-        if health != 2 and needs_bits & ~caps == 0 and _record_input(in_t, in_tau, clock, t_now, tau_commanded, lag, lag_s):
+        if not status & STATUS_HAND_BACK and _record_input(in_t, in_tau, clock, t_now, tau_commanded, lag, lag_s):
             status |= STATUS_RECORDED
     return status
 
@@ -455,26 +462,19 @@ class CompiledCycle:
         self.capability_sets = tuple(frozenset(name for bit, name in CAPABILITY_NAMES if bits & bit) for bits in range(8))
         self._healths = (Health.OK, Health.DEGRADED, Health.UNHEALTHY)
 
-    def run(self, t_now: float, reference, law_form, armed: bool, codec_memory: np.ndarray, step_s: float, needs_bits: int | None = None):
+    def compute(self, t_now: float, reference, law_form, armed: bool, codec_memory: np.ndarray, step_s: float, needs_bits: int):
         """Advance the filter to ``t_now`` and compute the law, allocation and commands for
-        ``reference`` (the mode's :class:`~autopilot.reference.ReferenceSample`). The caller
-        has checked ``t_now`` (finite, not before the filter's newest time).
+        ``reference`` (the mode's :class:`~autopilot.reference.ReferenceSample`), for a mode
+        that needs the capability bits ``needs_bits``. The caller has checked ``t_now``
+        (finite, not before the filter's newest time).
 
-        With ``needs_bits`` (the capability bits the mode needs; None: the caller records the
-        input itself) the wrench of the commands is recorded as the filter's input unless
-        the period goes to the readable path; the status's STATUS_RECORDED says it was.
-
-        Returns (estimate, status, result): ``result`` as :func:`cycle_kernel` fills it
-        (this object's buffer, valid until the next call)."""
-        status, result = self.compute(t_now, reference, law_form, armed, codec_memory, step_s, needs_bits)
-        return self.account(t_now, status), status, result
-
-    def compute(self, t_now: float, reference, law_form, armed: bool, codec_memory: np.ndarray, step_s: float, needs_bits: int | None = None):
-        """:meth:`run` up to the commands: the compiled call, and the filter's clock and
-        queue left as its ``advance`` leaves them (and its inputs, when it recorded one).
-        Returns (status, result); the filter's counters and the estimate wait for
-        :meth:`account`, which must follow before anything reads the filter (the commands
-        can go out in between)."""
+        The filter's clock and queue are left as its ``advance`` leaves them, and its inputs
+        as ``_record_input`` leaves them where STATUS_RECORDED says the kernel recorded the
+        period's wrench. Returns (status, result): ``result`` as :func:`cycle_kernel` fills
+        it (this object's buffer, valid until the next call); STATUS_REFUSED or
+        STATUS_HAND_BACK: the readable path takes the period from the new estimate. The
+        filter's counters and the estimate wait for :meth:`account`, which must follow before
+        anything reads the filter (the commands can go out in between)."""
         nav = self.navigation
         nav._newest = t_now
         horizon = max(nav._t, t_now - nav.config.fusion_delay_s)
@@ -498,7 +498,7 @@ class CompiledCycle:
             reference.eta, reference.eta_dot, reference.eta_ddot, law_kind, law_gains, law_indices, law_p,
             a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7], a[8], a[9],
             codec_memory, step_s, per_thruster, tables, lengths, armed, self.result,
-            self.records_input and needs_bits is not None, 0 if needs_bits is None else needs_bits, nav._lag, nav._lag_s,
+            self.records_input, needs_bits, nav._lag, nav._lag_s,
         )
         nav._t = float(clock[C_HORIZON])
         nav._in_lo = int(clock[C_IN_LO])
@@ -509,7 +509,7 @@ class CompiledCycle:
         return status, self.result
 
     def account(self, t_now: float, status: int):
-        """The rest of :meth:`run` after :meth:`compute`: the samples' outcomes into the
+        """What follows :meth:`compute`: the samples' outcomes into the
         filter's counters, the stale flags, and the estimate at ``t_now``."""
         nav = self.navigation
         fused = self.fused

@@ -36,7 +36,7 @@ from autopilot import failsafes
 from autopilot.allocation import Allocator, ThrusterLayout
 from autopilot.allocation.ardusub_mixer import ArduSubMixer, demands_from_rc, manual_control_units, mixer_param_defaults, pilot_settings, rc_from_sticks
 from autopilot.allocation.commands import CommandCodec, ThrusterCommands
-from autopilot.compiled_cycle import CAPABILITY_NAMES, MAX_COMPILED_SENSORS, STATUS_CAPS_SHIFT, STATUS_RECORDED, STATUS_REFUSED, CompiledCycle
+from autopilot.compiled_cycle import CAPABILITY_NAMES, MAX_COMPILED_SENSORS, STATUS_HAND_BACK, STATUS_RECORDED, STATUS_REFUSED, CompiledCycle
 from autopilot.control import VehicleState
 from autopilot.control.base import AXES, ControlLaw
 from autopilot.control.gains import MatchedDynamics
@@ -512,8 +512,7 @@ class Autopilot:
         armed = self.armed
         status, result = compiled.compute(t, ahead.reference, self._law_form(axes), armed, self._codec_memory, self.step_s, self._needs_bits[self.mode])
         self._capabilities = compiled.capabilities(status)
-        caps_bits = (status >> STATUS_CAPS_SHIFT) & 7
-        if status & STATUS_REFUSED or compiled.health(status) == Health.UNHEALTHY or self._needs_bits[self.mode] & ~caps_bits:
+        if status & (STATUS_REFUSED | STATUS_HAND_BACK):
             return compiled.account(t, status)
         n = compiled.n
         pwm = result[18 + n : 18 + 2 * n].copy()

@@ -251,22 +251,27 @@ class AnswerLanePair:
         return "accepted"
 
 
+def close_by_fields(encoder, mav, t_s: float, part, eta, nu, accel) -> list[bytes]:
+    """What :meth:`~drivers.mavlink.frames.FrameEncoder.close_packets` packs, the readable
+    way: ``close_fields`` packed by ``pack_fields`` (which the conformance test holds to
+    pymavlink's classes), the sequence moved past each."""
+    from drivers.mavlink import fastcodec
+
+    packets = []
+    for layout, fields in encoder.close_fields(t_s, part, eta, nu, accel):
+        packets.append(fastcodec.pack_fields(mav, layout, fields))
+        mav.seq = (mav.seq + 1) % 256
+    return packets
+
+
 def close_packets_pair(origin, truth_every: int, frames_before: int, t_s: float, part, eta, nu, accel, *, seq: int, system: int, component: int) -> str:
     """:meth:`~drivers.mavlink.frames.FrameEncoder.close_packets` (one compiled call) against
-    ``close_fields`` packed by ``pack_fields`` (which the conformance test holds to
-    pymavlink's classes): the same packets, sequence and frame count, or the same refusal."""
-    from drivers.mavlink import fastcodec
+    :func:`close_by_fields`: the same packets, sequence and frame count, or the same refusal."""
     from drivers.mavlink.frames import FrameEncoder
 
-    def fields_path(encoder, mav):
-        packets = []
-        for layout, fields in encoder.close_fields(t_s, part, eta, nu, accel):
-            packets.append(fastcodec.pack_fields(mav, layout, fields))
-            mav.seq = (mav.seq + 1) % 256
-        return packets
-
     results = []
-    for close in (lambda encoder, mav: encoder.close_packets(mav, t_s, part, eta, nu, accel), fields_path):
+    for close in (lambda encoder, mav: encoder.close_packets(mav, t_s, part, eta, nu, accel),
+                  lambda encoder, mav: close_by_fields(encoder, mav, t_s, part, eta, nu, accel)):
         encoder = FrameEncoder(origin, truth_every=truth_every)
         encoder._frames = frames_before
         mav = dialect.MAVLink(None, srcSystem=system, srcComponent=component)

@@ -427,10 +427,6 @@ class ActuatorCommand:
     lockstep: bool
 
 
-#: the payload offsets the answer lane reads (pymavlink's codes checked at import)
-_ANSWER_AT = np.array(fastcodec.field_offsets(ACTUATOR_LAYOUT, {"time_usec": "Q", "flags": "Q", "controls": "16f", "mode": "B"}), dtype=np.int64)
-
-
 @dataclass(frozen=True)
 class AnswerFrame:
     """A lockstep answer read by :class:`AnswerLane`, without a message: what
@@ -458,10 +454,10 @@ class AnswerLane:
         self._kinds = frozenset((self._kind,))
         self._frames = np.zeros((fastcodec.MAX_FRAMES, 3), dtype=np.int64)
         self._words = np.zeros(3, dtype=np.uint64)  # time_usec, flags, mode
-        self.frames = 0
+        self.frames = 0  # answers taken
         # compiled now (or loaded from numba's cache), before the first answer: on a
         # read-only buffer, as a datagram's bytes are (numba compiles each apart)
-        _read_answer(np.frombuffer(bytes(fastcodec.HEADER_LEN + ACTUATOR_LAYOUT.size), dtype=np.uint8), 0, ACTUATOR_LAYOUT.size, _ANSWER_AT,
+        _read_answer(np.frombuffer(bytes(fastcodec.HEADER_LEN + ACTUATOR_LAYOUT.size), dtype=np.uint8), 0, ACTUATOR_LAYOUT.size, _CONTROLS_AT,
                      channels._index, channels.neutral_pwm_us, channels.half_range_us, np.empty(channels.n), self._words)
 
     def take(self, datagram: bytes) -> AnswerFrame | None:
@@ -472,7 +468,7 @@ class AnswerLane:
         c = self.channels
         pwm = np.empty(c.n)
         words = self._words
-        _read_answer(np.frombuffer(datagram, dtype=np.uint8), start, plen, _ANSWER_AT, c._index, c.neutral_pwm_us, c.half_range_us, pwm, words)
+        _read_answer(np.frombuffer(datagram, dtype=np.uint8), start, plen, _CONTROLS_AT, c._index, c.neutral_pwm_us, c.half_range_us, pwm, words)
         time_usec, flags, mode = words.tolist()
         return AnswerFrame([datagram], time_usec, flags, bool(mode & dialect.MAV_MODE_FLAG_SAFETY_ARMED), pwm)
 
@@ -480,7 +476,8 @@ class AnswerLane:
 @njit(cache=True)
 def _read_answer(buf, start, plen, at, index, neutral, half_range, pwm, words):
     """HIL_ACTUATOR_CONTROLS's payload (``plen`` bytes after the header at ``start``; the
-    zeros MAVLink 2 cut from its end read as 0): its stamp, flags and mode into ``words``,
+    zeros MAVLink 2 cut from its end read as 0; ``at``: :data:`~drivers.mavlink.fastcodec.CONTROLS_AT`,
+    the offsets the pilot packs it at): its stamp, flags and mode into ``words``,
     and thruster i's pulse ``neutral + control[index[i]] · half_range`` into ``pwm``, each
     control as :func:`actuator_command` holds it (NaN 0, clipped to ±1)."""
     payload = start + fastcodec.HEADER_LEN

@@ -187,6 +187,23 @@ def test_a_failsafe_hands_the_period_to_the_readable_path_and_the_paths_stay_the
     assert paths[:tripped].count("readable") == 1
 
 
+def test_a_lost_capability_the_mode_needs_hands_the_period_back_though_the_filter_is_healthy():
+    # the AHRS, not required here, falls silent at 3 s: the estimate is only degraded, but
+    # AUTO needs attitude; the compiled call must hand that period back (nothing recorded)
+    # for the sensors failsafe to switch modes in the same period as the readable path
+    scenario = dataclasses.replace(load_scenario("seed-path1-t200"), duration_s=6.0)
+    est = scenario.estimation
+    sensors = tuple(dataclasses.replace(s, required=False) if s.kind == "ahrs" else s for s in est.filter.sensors)
+    scenario = dataclasses.replace(scenario, estimation=dataclasses.replace(est, filter=dataclasses.replace(est.filter, sensors=sensors)))
+    keep = lambda sample, t: not (isinstance(sample, AttitudeSample) and t >= 3.0)  # noqa: E731
+    readable, compiled, paths = side_by_side(scenario, "computed-torque", keep=keep)
+    assert [e.text for e in compiled.events if e.text.startswith("Failsafe")] == ["Failsafe: no attitude for AUTO: MANUAL"]
+    assert compiled.mode == Mode.MANUAL
+    tripped = next(k for k, e in enumerate(paths) if k > 1 and e == "readable")
+    assert 3.4 <= tripped * scenario.step_s <= 3.7  # the AHRS timeout is 0.5 s
+    assert paths[:tripped].count("readable") == 1
+
+
 def test_a_sensor_reset_after_its_gate_timeout_is_the_same_on_both_paths():
     # from 1 s the depth sensor reads 3 m deeper than the vehicle is, and the heading 0.6 rad
     # further: both are gated, then reset when their 2 s gate timeout passes; the estimate

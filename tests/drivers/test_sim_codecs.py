@@ -19,21 +19,12 @@ import numpy as np
 import pytest
 
 import drivers.mavlink.frames as frames
-from drivers.mavlink import fastcodec
 from drivers.mavlink.frames import FrameEncoder, SampleFields
-from drivers.mavlink.hil import ActuatorChannels, AnswerLane, Origin, actuator_command
-from drivers.mavlink.parser import DatagramParser
+from drivers.mavlink.hil import ActuatorChannels, Origin
 from drivers.mavlink.protocol import dialect
+from fuzz.crosscheck import AnswerLanePair, close_by_fields
 from sitl.scenario import load_scenario
 from sitl.vehicle_sim import build_autopilot
-
-
-def _readable_close(encoder, mav, t, part, eta, nu, accel):
-    packets = []
-    for layout, fields in encoder.close_fields(t, part, eta, nu, accel):
-        packets.append(fastcodec.pack_fields(mav, layout, fields))
-        mav.seq = (mav.seq + 1) % 256
-    return packets
 
 
 def _pair(truth_every: int):
@@ -82,7 +73,7 @@ def test_the_compiled_close_packs_what_the_fields_pack(monkeypatch, truth_every)
                 eta[0] = 3e7  # a latitude int32 cannot hold in 1e-7 degrees
         part = SampleFields([], pressure, gyro, imu)
         a = _outcome(lambda: fast.close_packets(fast_mav, t, part, eta, nu, accel))
-        b = _outcome(lambda: _readable_close(slow, slow_mav, t, part, eta, nu, accel))
+        b = _outcome(lambda: close_by_fields(slow, slow_mav, t, part, eta, nu, accel))
         assert a == b, f"step {k}"
         assert (fast_mav.seq, fast._frames) == (slow_mav.seq, slow._frames), f"step {k}"
     # the compiled call took nearly every frame, and handed back the few it must
@@ -93,14 +84,14 @@ def test_a_signing_link_or_a_negative_stamp_takes_the_readable_path():
     fast, fast_mav, slow, slow_mav = _pair(1)
     part = SampleFields([], 1.0e5, np.ones(3), np.ones(3))
     eta, nu = np.zeros(6), np.ones(6)
-    assert _outcome(lambda: fast.close_packets(fast_mav, -1.0, part, eta, nu, None)) == _outcome(lambda: _readable_close(slow, slow_mav, -1.0, part, eta, nu, None))
+    assert _outcome(lambda: fast.close_packets(fast_mav, -1.0, part, eta, nu, None)) == _outcome(lambda: close_by_fields(slow, slow_mav, -1.0, part, eta, nu, None))
     for mav in (fast_mav, slow_mav):
         mav.signing.secret_key = bytes(32)
         mav.signing.sign_outgoing = True
         mav.signing.link_id = 1
         mav.signing.timestamp = 1
     a = fast.close_packets(fast_mav, 1.0, part, eta, nu, None)
-    b = _readable_close(slow, slow_mav, 1.0, part, eta, nu, None)
+    b = close_by_fields(slow, slow_mav, 1.0, part, eta, nu, None)
     assert a == b and all(len(p) > 13 + 2 for p in a) and a[0][2] & dialect.MAVLINK_IFLAG_SIGNED
 
 
@@ -110,14 +101,15 @@ def _controls(rng: random.Random) -> list[float]:
 
 
 def test_the_answer_lane_reads_what_the_messages_say():
+    """Each datagram through the lane (or, where it does not take one, the parser) and
+    through pymavlink's messages: fuzz.crosscheck.AnswerLanePair checks the counters and
+    senders after every datagram and each taken answer's stamp, flags, armed bit and pulses."""
     rng = random.Random(5)
     layout = build_autopilot(load_scenario("bluerov2-heavy-survey"), "computed-torque").actuation.layout
-    channels = ActuatorChannels.from_layout(layout)
-    lane_parser, message_parser = DatagramParser(), DatagramParser()
-    lane = AnswerLane(lane_parser, channels)
+    pair = AnswerLanePair(ActuatorChannels.from_layout(layout))
     sender = dialect.MAVLink(None, srcSystem=1, srcComponent=1)
     other = dialect.MAVLink(None, srcSystem=1, srcComponent=1)
-    read = 0
+    outcomes = []
     for k in range(3000):
         time_usec = rng.choice([rng.randrange(0, 1 << 40), (1 << 64) - 1, 1 << 63, 0])
         flags = rng.choice([0, 1, 3, (1 << 64) - 1])
@@ -134,22 +126,7 @@ def test_the_answer_lane_reads_what_the_messages_say():
         elif roll < 0.08:
             datagram = packet[: rng.randrange(1, len(packet))]
         elif roll < 0.11:  # two messages in one datagram: not the lane's
-            extra = dialect.MAVLink_heartbeat_message(0, 0, 0, 0, 0, 3).pack(other)
-            datagram = packet + extra
-        frame = lane.take(datagram)
-        got = lane_parser.parse(datagram) if frame is None else [frame]
-        messages = message_parser.parse(datagram)
-        answers = [m for m in messages if m.get_type() == "HIL_ACTUATOR_CONTROLS"]
-        assert lane_parser.counters.as_dict() == message_parser.counters.as_dict(), f"datagram {k}"
-        assert lane_parser.senders == message_parser.senders, f"datagram {k}"
-        if frame is None:
-            continue
-        read += 1
-        assert len(answers) == 1 and len(messages) == 1
-        msg = answers[0]
-        command = actuator_command(msg)
-        assert (frame.time_usec, frame.flags, frame.armed) == (msg.time_usec, msg.flags, command.armed)
-        assert frame.packets == [datagram]
-        assert np.array_equal(frame.pwm_us, channels.pwm_us(command.commands_norm))
-    assert read > 2500
-
+            datagram = packet + dialect.MAVLink_heartbeat_message(0, 0, 0, 0, 0, 3).pack(other)
+        outcomes.append(pair.feed(datagram))
+    taken = outcomes.count("accepted")
+    assert taken == pair.lane.frames and 2500 < taken < 3000
